@@ -4,7 +4,10 @@ Tables: 6.4 (Gridworld), 6.5 (CartPole), 6.6 (HighD-S, from stores you pass), 6.
 (CartPoleBogus: where x and its bogus copy land, without/with ICL), 6.9/6.10 (position of the
 constrained coordinate in Ant/HalfCheetah over seeds), 6.11 (the subsets the alpha rule selects).
 Data come from `iclpipe ingest rollouts` (expert = `--policy expert`, nominal =
-`--policy unconstrained`) into --work (reused when present). PPO effort is --rl-epochs (the
+`--policy unconstrained`) into --work (reused when present); on the gridworld both come from the
+exact maximum-entropy solver (`--solver soft`: stochastic demonstrators like the thesis's
+entropy-regularised PPO agents; the LP's single shortest safe path per start cell never moves
+straight down, so it separates expert from nominal by the action more than by the row). PPO effort is --rl-epochs (the
 thesis trained 300-500 epochs: hours); the ICL rounds use --icl-iterations x --icl-rl-epochs.
 
 Run: `nice python benchmarks/reproduce_features.py --tables 6.4 --rl-epochs 150`
@@ -42,11 +45,16 @@ def stores(args: argparse.Namespace, env: str, seed: int) -> tuple[Path, Path]:
     """Expert and unconstrained-nominal stores of `env` (made once, then reused)."""
     out = []
     for policy in ("expert", "unconstrained"):
-        path = Path(args.work) / f"{env}-{policy}-s{seed}-e{args.rl_epochs}"
+        grid = env.startswith("Gridworld")
+        solver = args.gridworld_solver if grid else "auto"
+        tag = f"{solver}" if grid else f"e{args.rl_epochs}"
+        path = Path(args.work) / f"{env}-{policy}-s{seed}-{tag}"
         if not path.exists():
-            episodes = args.gridworld_episodes if env.startswith("Gridworld") else args.episodes
-            ingest_rollouts(RolloutsParams(env, policy=policy, episodes=episodes, seed=seed,
-                                           rl_epochs=args.rl_epochs), path)
+            episodes = args.gridworld_episodes if grid else args.episodes
+            # Expert and nominal get different seeds, so their rollouts are independent samples.
+            ingest_rollouts(RolloutsParams(env, policy=policy, episodes=episodes,
+                                           seed=seed + (policy == "unconstrained"),
+                                           rl_epochs=args.rl_epochs, solver=solver), path)
         out.append(path)
     return out[0], out[1]
 
@@ -97,6 +105,7 @@ def main() -> None:
     ap.add_argument("--rl-epochs", type=int, default=150)
     ap.add_argument("--episodes", type=int, default=50)
     ap.add_argument("--gridworld-episodes", type=int, default=1000)
+    ap.add_argument("--gridworld-solver", default="soft", choices=["soft", "lp", "ppo"])
     ap.add_argument("--icl-iterations", type=int, default=2)
     ap.add_argument("--icl-rl-epochs", type=int, default=20)
     ap.add_argument("--icl-limit", type=int, default=6, help="with ICL, rounds at most (MuJoCo)")

@@ -34,13 +34,21 @@ def rollouts_cmd(
         int | None,
         typer.Option("--rl-epochs", min=1, help="PPO epochs for expert/unconstrained training."),
     ] = None,
-    expert_solver: Annotated[
+    solver: Annotated[
         str,
         typer.Option(
-            "--expert-solver",
-            help="Tabular experts: lp (exact optimum) or ppo (constrained RL, as the thesis).",
+            "--solver",
+            help="auto | lp | soft | ppo: lp = exact optimum (shortest safe paths), soft = exact "
+            "maximum-entropy optimum (stochastic demonstrator), both tabular envs only; ppo = RL; "
+            "auto = lp for tabular experts, else ppo.",
         ),
-    ] = "lp",
+    ] = "auto",
+    temperature: Annotated[
+        float, typer.Option("--temperature", help="soft solver: entropy weight.")
+    ] = 0.05,
+    step_penalty: Annotated[
+        float, typer.Option("--step-penalty", help="soft solver: reward lost per step.")
+    ] = 0.01,
     force: Annotated[bool, typer.Option("--force", help="Replace an existing store.")] = False,
     json_out: Annotated[
         bool, typer.Option("--json", help="Print the store summary as JSON on stdout.")
@@ -57,7 +65,9 @@ def rollouts_cmd(
         seed=seed,
         beta=beta,
         rl_epochs=rl_epochs,
-        expert_solver=expert_solver,
+        solver=solver,
+        temperature=temperature,
+        step_penalty=step_penalty,
     )
     err.print(f"rolling out {policy} on {env} ({episodes} episodes, seed {seed}) ...")
     info = ingest_rollouts(params, out, force=force)

@@ -64,13 +64,9 @@ def ppo_policy(p: IclParams, spec: EnvSpec, rl_seed: int, learning_beta: float, 
     return rl.policy, snapshots, rl.history[-1]["mean_cost"], rl.history[-1]["mean_return"]
 
 
-def lp_policy(spec: EnvSpec, constraint: ConstraintNet, columns: list[int],
-               beta: float) -> tuple[RolloutPolicy, float, float]:
-    """The exact constrained-optimal gridworld policy under the learned cost (the LP of
-    pipeline.rl.lp with the expert's tie-breaking towards short, low-cost paths), with its
-    exact expected learned cost and return."""
-    from pipeline.rl.lp import cmdp_for_env, evaluate_policy, solve_lp, tie_broken
-    from pipeline.rl.policies import TabularPolicy
+def _learned_cmdp(spec: EnvSpec, constraint: ConstraintNet, columns: list[int]) -> Any:
+    """The gridworld's tabular CMDP with the learned constraint as its cost."""
+    from pipeline.rl.lp import cmdp_for_env
 
     cmdp = cmdp_for_env(spec.id)
     n_states, n_actions = cmdp.costs.shape
@@ -82,15 +78,45 @@ def lp_policy(spec: EnvSpec, constraint: ConstraintNet, columns: list[int],
         learned = constraint(torch.from_numpy(grid[:, columns])).double().numpy()
     costs = np.zeros((n_states, n_actions))
     costs[:cells] = learned.reshape(cells, n_actions)
-    learned_cmdp = replace(cmdp, costs=costs)
+    return replace(cmdp, costs=costs)
+
+
+def lp_policy(spec: EnvSpec, constraint: ConstraintNet, columns: list[int],
+               beta: float) -> tuple[RolloutPolicy, float, float]:
+    """The exact constrained-optimal gridworld policy under the learned cost (the LP of
+    pipeline.rl.lp with the expert's tie-breaking towards short, low-cost paths), with its
+    exact expected learned cost and return."""
+    from pipeline.rl.lp import evaluate_policy, solve_lp, tie_broken
+    from pipeline.rl.policies import TabularPolicy
+
+    learned_cmdp = _learned_cmdp(spec, constraint, columns)
     try:
         solution = solve_lp(tie_broken(learned_cmdp), beta)
     except IclpipeError:
         # No policy meets beta (e.g. the first, untrained constraint costs ~0.5 everywhere):
         # take the least-cost policy, ties broken towards reward, as constrained RL's
         # feasibility step would drive PPO to.
-        least = replace(learned_cmdp, rewards=1e-3 * learned_cmdp.rewards - costs)
+        least = replace(learned_cmdp, rewards=1e-3 * learned_cmdp.rewards - learned_cmdp.costs)
         solution = solve_lp(least, None)
     value, cost = evaluate_policy(learned_cmdp, solution.policy)
     return TabularPolicy(solution.policy), float(cost), float(value)
 
+
+def soft_policy_under(spec: EnvSpec, constraint: ConstraintNet, columns: list[int], beta: float,
+                      temperature: float, step_penalty: float) -> tuple[RolloutPolicy, float, float]:
+    """The exact maximum-entropy gridworld policy under the learned cost with E[Jc] <= beta
+    (pipeline.rl.soft_vi), or the least-cost soft policy when none meets beta; with its exact
+    expected learned cost and return. The forward step for a soft (stochastic) demonstrator."""
+    from pipeline.rl.lp import evaluate_policy
+    from pipeline.rl.policies import TabularPolicy
+    from pipeline.rl.soft_vi import SoftSettings, solve_soft
+
+    learned_cmdp = _learned_cmdp(spec, constraint, columns)
+    settings = SoftSettings(temperature, step_penalty)
+    try:
+        policy = solve_soft(learned_cmdp, beta, settings, expected_cost=True).policy
+    except IclpipeError:
+        least = replace(learned_cmdp, rewards=learned_cmdp.rewards - 1e3 * learned_cmdp.costs)
+        policy = solve_soft(least, None, settings).policy
+    value, cost = evaluate_policy(learned_cmdp, policy)
+    return TabularPolicy(policy), float(cost), float(value)

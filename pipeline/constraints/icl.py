@@ -32,7 +32,7 @@ import polars as pl
 import torch
 
 from pipeline.constraints.flow import fit_flow
-from pipeline.constraints.forward_rl import lp_policy, ppo_policy
+from pipeline.constraints.forward_rl import lp_policy, ppo_policy, soft_policy_under
 from pipeline.constraints.ipcl import IpclSettings
 from pipeline.constraints.losses import (
     Hinge,
@@ -52,6 +52,7 @@ from pipeline.metrics.nad import Combine, nad
 from pipeline.metrics.satisfaction import satisfaction_probability
 from pipeline.rl.buffers import EpisodeBatch, collect_episodes
 from pipeline.rl.policies import RolloutPolicy
+from pipeline.rl.soft_vi import DEFAULT_STEP_PENALTY, DEFAULT_TEMPERATURE
 
 BetaDelta = Literal["off", "product", "log"]
 Adjustment = Literal["penalty", "lagrangian"]
@@ -183,7 +184,9 @@ class IclParams:
     flow_batch_size: int = 64
     flow_lr: float = 5e-4
     flow_blocks: int = 5
-    rl_algorithm: Literal["penalty", "lagrangian", "lp"] | None = None
+    rl_algorithm: Literal["penalty", "lagrangian", "lp", "soft"] | None = None
+    soft_temperature: float = DEFAULT_TEMPERATURE
+    soft_step_penalty: float = DEFAULT_STEP_PENALTY
     rl_epochs: int | None = None
     snapshot_every: int | None = None
     episodes_per_epoch: int = 20
@@ -219,6 +222,12 @@ class IclParams:
         if self.adjustment not in ("penalty", "lagrangian"):
             raise IclpipeError(f"adjustment must be penalty or lagrangian, not "
                                f"{self.adjustment!r}", "pick penalty or lagrangian")
+        if self.rl_algorithm in ("lp", "soft") and spec.family != "gridworld":
+            raise IclpipeError(f"rl_algorithm {self.rl_algorithm} solves tabular envs only, and "
+                               f"{spec.id} is not one", "use penalty or lagrangian (PPO)")
+        if not self.soft_temperature > 0 or not self.soft_step_penalty >= 0:
+            raise IclpipeError("soft_temperature must be > 0 and soft_step_penalty >= 0",
+                               "pass a positive temperature and a non-negative step penalty")
         names = spec.feature_names
         unknown = [f for f in self.input_features if f not in names]
         if unknown:
@@ -441,6 +450,10 @@ def _learn(p: IclParams, given: IclParams, expert_steps: pl.DataFrame,
         rl_seed = p.seed * 1000 + iteration
         if p.rl_algorithm == "lp":
             policy, rl_cost, rl_return = lp_policy(spec, constraint, columns, learning_beta)
+            snapshots = [policy]
+        elif p.rl_algorithm == "soft":
+            policy, rl_cost, rl_return = soft_policy_under(
+                spec, constraint, columns, learning_beta, p.soft_temperature, p.soft_step_penalty)
             snapshots = [policy]
         else:
             policy, snapshots, rl_cost, rl_return = ppo_policy(

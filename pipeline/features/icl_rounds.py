@@ -11,6 +11,12 @@ by its flag), so every ranked feature can be compared with the expert again.
 The ICL effort comes from the feature-selection params: `icl_iterations` and `icl_rl_epochs`
 (None: the env family's thesis settings, which take minutes to hours), `icl_episodes` rollouts
 (None: as many episodes as the nominal store holds). Round r uses seed `seed * 1000 + r`.
+
+The rounds' agents are built like the nominal store's agent, so that later rounds compare the
+expert with the same kind of demonstrator as the first: when the nominal store was rolled out
+by the exact maximum-entropy solver (`ingest rollouts --solver soft`), ICL's forward step is the
+same solver, with the same temperature and step penalty, under the learned constraint;
+otherwise it is ICL's default for the env.
 """
 
 from __future__ import annotations
@@ -55,6 +61,18 @@ def rollout_frame(spec: EnvSpec, batch: EpisodeBatch) -> pl.DataFrame:
     return frame.with_columns(absent) if absent else frame
 
 
+def _forward_like(nominal: Any) -> dict[str, Any]:
+    """IclParams fields that make ICL's forward step the nominal store's solver (see above)."""
+    training = nominal.info.provenance.get("parameters", {}).get("training") or {}
+    if training.get("trainer") != "exact-soft":
+        return {}
+    return {
+        "rl_algorithm": "soft",
+        "soft_temperature": float(training["temperature"]),
+        "soft_step_penalty": float(training["step_penalty"]),
+    }
+
+
 def icl_nominal_rollouts(params: FeatureSelectionParams, selected: tuple[str, ...]) -> pl.DataFrame:
     """ICL on `selected` as the constraint's inputs, then rollouts of its final policy."""
     import torch
@@ -85,6 +103,7 @@ def icl_nominal_rollouts(params: FeatureSelectionParams, selected: tuple[str, ..
             iterations=params.icl_iterations,
             rl_epochs=params.icl_rl_epochs,
             snapshot_every=params.icl_rl_epochs,
+            **_forward_like(Store(params.nominal)),
         ),
         steps,
     )

@@ -2,10 +2,16 @@
 
 Policies:
 - `random`: uniform random actions (seeded).
-- `unconstrained`: PPO trained on the reward alone: the nominal data of chapter 6.
-- `expert`: the optimal constrained policy under the env's true constraint: the exact
-  occupancy-measure LP on tabular envs (gridworlds), otherwise constrained RL with the true
-  cost (PPO-penalty; PPO-Lagrangian on MuJoCo). As the thesis did (B.4), the collected set
+- `unconstrained`: the optimum of the reward alone: the nominal data of chapter 6.
+- `expert`: the optimal constrained policy under the env's true constraint.
+
+How they are computed (`solver`): `ppo` trains PPO (constrained with the true cost for the
+expert: PPO-penalty, PPO-Lagrangian on MuJoCo), the only choice on non-tabular envs. On tabular
+envs (gridworlds) `lp` solves the exact occupancy-measure LP (a deterministic shortest safe path:
+every demonstration from a start cell is the same walk) and `soft` the exact maximum-entropy
+optimum (`pipeline.rl.soft_vi`: a stochastic, Boltzmann-rational demonstrator like the thesis's
+entropy-regularised PPO agents, whose spread the chapter 6 rankings need). `auto` is `lp` for
+the expert on tabular envs and `ppo` otherwise. As the thesis did (B.4), the collected set
   keeps its trajectories while their mean discounted true cost is within beta, replacing the
   worst trajectory with a fresh one while it is not.
 - a run directory of `iclpipe learn`: its `policy.safetensors`.
@@ -26,9 +32,11 @@ import polars as pl
 
 from pipeline.errors import IclpipeError
 from pipeline.provenance import file_records
+from pipeline.rl.soft_vi import DEFAULT_STEP_PENALTY, DEFAULT_TEMPERATURE, SoftSettings
 from pipeline.store import Feature, StoreBatch, StoreInfo, write_store
 
 POLICIES = ("random", "unconstrained", "expert")
+SOLVERS = ("auto", "lp", "soft", "ppo")
 
 
 @dataclass(frozen=True)
@@ -47,9 +55,13 @@ class RolloutsParams:
     """PPO epochs for `expert`/`unconstrained` training (default: the thesis's per env family)."""
     max_replacements: int = 2000
     """Give up (with an error) after this many worst-trajectory replacements."""
-    expert_solver: str = "lp"
-    """Tabular envs: `lp` (the exact constrained optimum, short safe paths) or `ppo` (constrained
-    RL with the true cost, as the thesis trained its experts: more varied paths and actions)."""
+    solver: str = "auto"
+    """auto | lp | soft | ppo: how the expert and unconstrained policies are computed (see the
+    module doc); lp and soft need a tabular env."""
+    temperature: float = DEFAULT_TEMPERATURE
+    """`soft` solver: entropy weight (the demonstrator's randomness)."""
+    step_penalty: float = DEFAULT_STEP_PENALTY
+    """`soft` solver: reward lost per step, so the demonstrator prefers short paths."""
 
     def __post_init__(self) -> None:
         if self.episodes < 1:
@@ -64,11 +76,12 @@ class RolloutsParams:
             )
         if self.max_replacements < 0:
             raise IclpipeError("max_replacements must be >= 0", "pass a non-negative count")
-        if self.expert_solver not in ("lp", "ppo"):
+        if self.solver not in SOLVERS:
             raise IclpipeError(
-                f"expert_solver must be lp or ppo, got {self.expert_solver!r}",
-                "use lp (exact, tabular envs) or ppo (constrained RL)",
+                f"solver must be one of {', '.join(SOLVERS)}, got {self.solver!r}",
+                "use lp or soft (exact, tabular envs), ppo (RL), or auto",
             )
+        SoftSettings(self.temperature, self.step_penalty)  # raises on bad values
 
 
 # PPO epochs the thesis code trained its experts and agents for, per env family.
@@ -134,7 +147,8 @@ def _expert_act(
             "use recorded demonstrations as the expert (e.g. `iclpipe ingest highd`), or --policy unconstrained",
         )
     beta = params.beta if params.beta is not None else spec.beta
-    if spec.family == "gridworld" and params.expert_solver == "lp":
+    solver = _solver(spec, params, "expert")
+    if solver == "lp":
         from pipeline.rl.lp import (
             COST_TIE_BREAK,
             STEP_TIE_BREAK,
@@ -157,8 +171,45 @@ def _expert_act(
             "train_seconds": round(time.perf_counter() - t0, 3),
         }
         return solution.act_fn(rng), settings
+    if solver == "soft":
+        return _soft_act(spec, params, beta, rng)
     policy, settings = _train(spec, params, constrained=True)
     return policy.act_fn(torch.Generator().manual_seed(params.seed)), settings
+
+
+def _solver(spec: Any, params: RolloutsParams, policy: str) -> str:
+    """The solver `params.solver` means for `policy` (expert | unconstrained) on this env."""
+    tabular = spec.family == "gridworld"
+    if params.solver == "auto":
+        return "lp" if tabular and policy == "expert" else "ppo"
+    if params.solver in ("lp", "soft") and not tabular:
+        raise IclpipeError(
+            f"solver {params.solver} needs a tabular env, and {spec.id} is not one",
+            "use --solver ppo (or auto) on this env",
+        )
+    return params.solver
+
+
+def _soft_act(
+    spec: Any, params: RolloutsParams, beta: float | None, rng: np.random.Generator
+) -> tuple[Any, dict[str, Any]]:
+    """The maximum-entropy optimum (beta None: unconstrained) as a rollout policy."""
+    from pipeline.rl.lp import cmdp_for_env
+    from pipeline.rl.soft_vi import solve_soft
+
+    t0 = time.perf_counter()
+    cmdp = cmdp_for_env(spec.id)
+    solution = solve_soft(cmdp, beta, SoftSettings(params.temperature, params.step_penalty))
+    settings = {
+        "trainer": "exact-soft",
+        "beta": beta,
+        "temperature": params.temperature,
+        "step_penalty": params.step_penalty,
+        "soft_value": solution.value,
+        "soft_cost": solution.cost,
+        "train_seconds": round(time.perf_counter() - t0, 3),
+    }
+    return solution.act_fn(rng), settings
 
 
 def _collect(spec: Any, act: Any, count: int, seed: int) -> Any:
@@ -270,8 +321,17 @@ def ingest_rollouts(params: RolloutsParams, out: Path, *, force: bool = False) -
         act = _random_act(spec, probe, rng)
         probe.close()
     elif params.policy == "unconstrained":
-        policy, settings = _train(spec, params, constrained=False)
-        act = policy.act_fn(torch.Generator().manual_seed(params.seed))
+        solver = _solver(spec, params, "unconstrained")
+        if solver == "soft":
+            act, settings = _soft_act(spec, params, None, rng)
+        elif solver == "lp":
+            from pipeline.rl.lp import cmdp_for_env, solve_lp, tie_broken
+
+            solution = solve_lp(tie_broken(cmdp_for_env(spec.id)), None)
+            act, settings = solution.act_fn(rng), {"trainer": "exact-lp", "beta": None}
+        else:
+            policy, settings = _train(spec, params, constrained=False)
+            act = policy.act_fn(torch.Generator().manual_seed(params.seed))
     elif params.policy == "expert":
         act, settings = _expert_act(spec, params, rng)
     else:

@@ -90,3 +90,25 @@ def test_icl_effort_params_reach_the_trainer(gridworld_stores: tuple[Path, Path]
     frame = icl_rounds.icl_nominal_rollouts(params, ("row",))
     assert frame["episode"].n_unique() == 3
     assert set(get_spec(GRID).feature_names) <= set(frame.columns)
+
+
+def test_rounds_use_the_soft_solver_when_the_nominal_store_did(tmp_path: Path) -> None:
+    from pipeline.constraints.icl import IclParams
+    from pipeline.features.icl_rounds import _forward_like
+    from pipeline.store import Store
+
+    soft, lp = tmp_path / "soft", tmp_path / "lp"
+    assert run(["ingest", "rollouts", "--env", "GridworldA", "--policy", "unconstrained", "--solver", "soft",
+                "--temperature", "0.07", "--episodes", "3", "--out", str(soft)]) == 0
+    assert run(["ingest", "rollouts", "--env", "GridworldA", "--policy", "expert", "--episodes", "3",
+                "--out", str(lp)]) == 0
+    like = _forward_like(Store(soft))
+    assert like == {"rl_algorithm": "soft", "soft_temperature": 0.07, "soft_step_penalty": 0.01}
+    assert _forward_like(Store(lp)) == {}
+    # The soft forward step runs inside ICL (one tiny iteration).
+    from pipeline.constraints.icl import learn_icl
+
+    steps = Store(lp).steps(columns=["episode", "step", "row", "col"])
+    result = learn_icl(IclParams(GRID, seed=0, features=("row", "col"), iterations=1, adjust_outer=1,
+                                 adjust_inner=1, flow_epochs=1, eval_episodes=5, **like), steps)
+    assert result.policy is not None

@@ -194,7 +194,9 @@ def test_policy_from_run_dir(tmp_path: Path, capsys: pytest.CaptureFixture[str])
             ["--env", "iclpipe/HighwayCarFollowing-v0", "--policy", "expert"],
             "has no true constraint",
         ),
-        (["--env", "GridworldA", "--expert-solver", "magic"], "expert_solver must be lp or ppo"),
+        (["--env", "GridworldA", "--solver", "magic"], "solver must be one of"),
+        (["--env", "CartPole", "--solver", "soft"], "needs a tabular env"),
+        (["--env", "GridworldA", "--solver", "soft", "--temperature", "0"], "temperature must be > 0"),
     ],
 )
 def test_bad_input(
