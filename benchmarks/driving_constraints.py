@@ -1,23 +1,31 @@
 """Constraint learning and feature selection on synthetic driving data (issue 8 must-holds).
 
-    python benchmarks/driving_constraints.py [--time-gap 1.5] [--work DIR] [--skip ipcl,exid,...]
+    python benchmarks/driving_constraints.py [--time-gap 1.5] [--work DIR] [--skip exid,...]
+                                             [--thesis-budget]
 
-Checks, each printed with its numbers:
+Checks, each printed with its numbers and PASS/FAIL:
 1. highD ICL (beta 0.1 on speed, gap_front): synthetic recordings whose IDM drivers keep the
    time gap T; the learned boundary's implied time gap (gap / speed where the cost falls below
-   0.5) at 20 and 30 m/s must lie within 20% of T.
-2. exiD ICL (beta 5 on target_lane_distance, action_lateral_velocity): moving away from the
-   target lane when far from it (top-right, bottom-left quadrants) must cost more than 0.5 and
-   more than moving towards it.
+   0.5 for good) at 20 and 30 m/s must lie within 20% of T. Printed beside it: the ceiling,
+   the highest boundary near each speed that keeps the expert's mean discounted cost within
+   beta (`driving.time_gap_ceiling`; below 0.8 T the check cannot pass on this data), the
+   learned cost at zero gap and the agent's and expert's satisfaction.
+2. exiD ICL (beta 5 on target_lane_distance, action_lateral_velocity): the mean cost of moving
+   away from the target lane when far from it (Figure 4.20's top-right and bottom-left
+   quadrants, |d| in [2, 6] m, |v| in [0.5, 3] m/s) must exceed 0.5 and the mean cost of
+   moving towards it. Printed beside it: per side of the lane, the cost on the expert's own
+   far-from-the-lane steps and on the same steps with the lateral velocity mirrored.
 3. HighD-S KS2ST: recorded drivers replayed in the env (expert) vs an unconstrained PPO agent
-   (nominal) on x, y, speed, acceleration, gap_front, action_acceleration; speed,
-   acceleration and gap_front must rank before x and y.
-4. IPCL on highD with delta 0.5 and 0.9 (implied time gaps reported, no pass/fail).
+   (nominal, `driving_data.NOMINAL_PPO`) on x, y, speed, acceleration, gap_front,
+   action_acceleration; speed, acceleration and gap_front must rank before x and y.
+4. (not run unless --with-ipcl) IPCL on highD with delta 0.5 and 0.9: implied time gaps.
 
-Each run learns from 60 of the store's usable egos (the thesis's experts had 50
-trajectories), with the flow fitted for 5 epochs over their ~20k points. Everything
-else is the learn stage's default for the env (highD: 3 x 50 PPO-penalty epochs, 25 x 25
-adjustment steps; exiD: 5 x 50 PPO-Lagrangian epochs).
+Each learning run uses 60 of the store's usable egos or lane changes (the thesis's experts had
+50 trajectories) and fits the flow for 5 epochs. The default budget keeps a run to a few CPU
+minutes: highD 3 ICL iterations x 30 PPO epochs (snapshots every 15) and 20 x 20 adjustment
+steps; exiD 3 x 20 PPO-Lagrangian epochs and 20 x 20 steps. --thesis-budget runs the learn
+stage's defaults instead (highD 3 x 50 and 25 x 25, exiD 5 x 50 and 25 x 25: 6 and 18 minutes
+on a loaded 2-core machine).
 """
 
 from __future__ import annotations
@@ -32,7 +40,11 @@ from typing import Any
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from pipeline.constraints.driving_data import HIGHD_S, DrivingRolloutsParams, driving_rollouts  # noqa: E402
+from pipeline.constraints.driving_data import (  # noqa: E402
+    HIGHD_S,
+    DrivingRolloutsParams,
+    driving_rollouts,
+)
 from pipeline.constraints.learn_stage import LearnParams, learn  # noqa: E402
 from pipeline.features.selection import FeatureSelectionParams, select_features  # noqa: E402
 from pipeline.ingest.exid import ExiDIngestParams, ingest_exid  # noqa: E402
@@ -45,15 +57,36 @@ EXPERT_EPISODES = 60
 """Expert trajectories per run, drawn from the store's usable egos (the thesis used 50)."""
 DATA_SEED = 3
 """Seed of the synthetic recordings (the learning seed is --seed)."""
-"""Expert trajectories per run, drawn from the store's usable egos (the thesis used 50)."""
+SMALL_BUDGET = {
+    "highd": {
+        "iterations": 3,
+        "rl_epochs": 30,
+        "snapshot_every": 15,
+        "adjust_outer": 20,
+        "adjust_inner": 20,
+    },
+    "exid": {
+        "iterations": 3,
+        "rl_epochs": 20,
+        "snapshot_every": 20,
+        "adjust_outer": 20,
+        "adjust_inner": 20,
+    },
+}
+"""Learn-stage overrides of the default (small) budget; --thesis-budget uses none."""
+KS_EPISODES = 200
+"""Egos driven for each HighD-S store (expert replay and nominal agent)."""
 
 
 def _highd_store(work: Path, time_gap: float, seed: int) -> Path:
     store = work / f"highd_T{time_gap:g}"
     if not store.exists():
         raw = work / f"highd_T{time_gap:g}_raw"
-        synth_highd(HighDSynthParams(recordings=2, vehicles=150, seed=seed, time_gap=time_gap,
-                                     flow=2.0), raw, force=True)
+        synth_highd(
+            HighDSynthParams(recordings=2, vehicles=150, seed=seed, time_gap=time_gap, flow=2.0),
+            raw,
+            force=True,
+        )
         ingest_highd(HighDIngestParams(data_dir=str(raw)), store)
     return store
 
@@ -67,10 +100,23 @@ def _exid_store(work: Path, seed: int) -> Path:
     return store
 
 
-def _learn(store: Path, env: str, out: Path, seed: int, **kw: Any) -> dict[str, Any]:
+def _learn(
+    store: Path, env: str, out: Path, seed: int, budget: dict[str, Any], **kw: Any
+) -> dict[str, Any]:
     t0 = time.perf_counter()
-    m = learn(LearnParams(expert=str(store), env=env, seed=seed, flow_epochs=5,
-                          expert_episodes=EXPERT_EPISODES, **kw), out, force=True)
+    m = learn(
+        LearnParams(
+            expert=str(store),
+            env=env,
+            seed=seed,
+            flow_epochs=5,
+            expert_episodes=EXPERT_EPISODES,
+            **budget,
+            **kw,
+        ),
+        out,
+        force=True,
+    )
     m["bench_seconds"] = round(time.perf_counter() - t0, 1)
     return m
 
@@ -79,67 +125,132 @@ def _pct(x: float | None) -> str:
     return "n/a" if x is None else f"{100 * x:.1f}%"
 
 
-def check_highd(work: Path, time_gap: float, seed: int) -> tuple[bool, dict[str, Any]]:
+def _s(x: float | None, unit: str = " s") -> str:
+    return "n/a" if x is None else f"{x:.3f}{unit}"
+
+
+def check_highd(
+    work: Path, time_gap: float, seed: int, budget: dict[str, Any]
+) -> tuple[bool, dict[str, Any]]:
     store = _highd_store(work, time_gap, DATA_SEED)
-    m = _learn(store, "HighDCarFollowing", work / f"run_highd_icl_T{time_gap:g}", seed)
-    gaps = m["implied_time_gap"]
+    m = _learn(store, "HighDCarFollowing", work / f"run_highd_icl_T{time_gap:g}", seed, budget)
+    gaps, ceiling = m["implied_time_gap"], m["time_gap_ceiling"]
     errors: dict[str, float | None] = {
-        v: None if t is None else abs(t - time_gap) / time_gap for v, t in gaps.items()}
+        v: None if t is None else abs(t - time_gap) / time_gap for v, t in gaps.items()
+    }
     ok = all(e is not None and e <= TOLERANCE for e in errors.values())
-    print(f"[highD ICL] truth T = {time_gap:g} s; implied time gap "
-          + ", ".join(f"{v} m/s: {'n/a' if gaps[v] is None else f'{gaps[v]:.3f} s'} "
-                      f"(boundary gap {m['boundary_gap'][v]}, "
-                      f"error {_pct(errors[v])})"
-                      for v in gaps)
-          + f"; satisfaction {m['satisfaction']:.2f}, expert {m['expert_satisfaction']:.2f}, "
-          f"{m['bench_seconds']} s -> {'PASS' if ok else 'FAIL'}")
+    feasible = all(c is not None and c >= (1 - TOLERANCE) * time_gap for c in ceiling.values())
+    for v in gaps:
+        print(
+            f"[highD ICL] {v} m/s: implied time gap {_s(gaps[v])} (boundary gap "
+            f"{_s(m['boundary_gap'][v], ' m')}) vs truth T = {time_gap:g} s, error "
+            f"{_pct(errors[v])}; ceiling the expert data allows under beta {m['beta']:g}: "
+            f"{_s(ceiling[v])}"
+        )
+    zero = m.get("cost_at_zero_gap", {})
+    print(
+        f"[highD ICL] learned cost at gap 0: {json.dumps(zero)}; satisfaction "
+        f"{m['satisfaction']:.2f}, expert {m['expert_satisfaction']:.2f}; "
+        f"{m['bench_seconds']} s; the data {'permits' if feasible else 'does not permit'} a "
+        f"boundary within 20% of T -> {'PASS' if ok else 'FAIL'}"
+    )
     return ok, m
 
 
-def check_exid(work: Path, seed: int) -> tuple[bool, dict[str, Any]]:
+def check_exid(work: Path, seed: int, budget: dict[str, Any]) -> tuple[bool, dict[str, Any]]:
     store = _exid_store(work, DATA_SEED)
-    m = _learn(store, "ExiDLaneChange", work / "run_exid_icl", seed)
-    q = m["quadrant_costs"]
-    ok = (q["away_top_right"] > 0.5 and q["away_bottom_left"] > 0.5
-          and q["away_mean"] > q["towards_mean"])
-    print("[exiD ICL] mean cost, |d| >= 2 m and |v| >= 0.5 m/s: "
-          + ", ".join(f"{k} {v:.3f}" for k, v in q.items())
-          + f"; {m['bench_seconds']} s -> {'PASS' if ok else 'FAIL'}")
+    m = _learn(store, "ExiDLaneChange", work / "run_exid_icl", seed, budget)
+    q, sides = m["quadrant_costs"], m["lane_change_sides"]
+    ok = (
+        q["away_top_right"] > 0.5
+        and q["away_bottom_left"] > 0.5
+        and q["away_mean"] > q["towards_mean"]
+    )
+    print(
+        "[exiD ICL] mean learned cost, |d| in [2, 6] m, |v| in [0.5, 3] m/s: "
+        + ", ".join(f"{k} {v:.3f}" for k, v in q.items())
+    )
+    for side, r in sides.items():
+        if r["n"]:
+            print(
+                f"[exiD ICL] expert steps far {side} of the target lane (n {r['n']}): cost "
+                f"moving towards (as recorded) {r['towards']:.3f}, moving away (v mirrored) "
+                f"{r['away']:.3f}"
+            )
+        else:
+            print(f"[exiD ICL] no expert step far {side} of the target lane")
+    print(
+        f"[exiD ICL] satisfaction {m['satisfaction']:.2f}, expert "
+        f"{m['expert_satisfaction']:.2f}; {m['bench_seconds']} s -> "
+        f"{'PASS' if ok else 'FAIL'}"
+    )
     return ok, m
 
 
-def check_highd_s(work: Path, time_gap: float, seed: int) -> tuple[bool, dict[str, Any]]:
+def check_highd_s(
+    work: Path, time_gap: float, seed: int, rl_epochs: int
+) -> tuple[bool, dict[str, Any]]:
     store = _highd_store(work, time_gap, DATA_SEED)
     t0 = time.perf_counter()
     expert, nominal = work / "highd_s_expert", work / "highd_s_nominal"
-    driving_rollouts(DrivingRolloutsParams(store=str(store), policy="replay", episodes=200,
-                                           seed=seed), expert, force=True)
-    driving_rollouts(DrivingRolloutsParams(store=str(store), policy="unconstrained",
-                                           episodes=200, seed=seed, rl_epochs=50), nominal,
-                     force=True)
-    result = select_features(FeatureSelectionParams(expert=str(expert), nominal=str(nominal),
-                                                    features=HIGHD_S))
+    driving_rollouts(
+        DrivingRolloutsParams(store=str(store), policy="replay", episodes=KS_EPISODES, seed=seed),
+        expert,
+        force=True,
+    )
+    info = driving_rollouts(
+        DrivingRolloutsParams(
+            store=str(store),
+            policy="unconstrained",
+            episodes=KS_EPISODES,
+            seed=seed,
+            rl_epochs=rl_epochs,
+        ),
+        nominal,
+        force=True,
+    )
+    training = info.provenance["parameters"]["training"]
+    result = select_features(
+        FeatureSelectionParams(expert=str(expert), nominal=str(nominal), features=HIGHD_S)
+    )
     order = [e["feature"] for e in result["ranking"]]
     pos = {f: order.index(f) for f in order}
     ok = max(pos["speed"], pos["acceleration"], pos["gap_front"]) < min(pos["x"], pos["y"])
-    print("[HighD-S KS2ST] ranking: " + ", ".join(
-        f"{e['feature']} (D={e['statistic']:.3f}, p={e['p_value']:.2g})" for e in result["ranking"])
-        + f"; {time.perf_counter() - t0:.0f} s -> {'PASS' if ok else 'FAIL'}")
-    return ok, result
+    print(
+        f"[HighD-S KS2ST] nominal: PPO {training['epochs']} epochs, final mean return "
+        f"{training['final_mean_return']:.3f}, {training['train_seconds']} s"
+    )
+    print(
+        "[HighD-S KS2ST] ranking: "
+        + ", ".join(
+            f"{e['feature']} (D={e['statistic']:.3f}, p={e['p_value']:.2g})"
+            for e in result["ranking"]
+        )
+        + f"; {time.perf_counter() - t0:.0f} s -> {'PASS' if ok else 'FAIL'}"
+    )
+    return ok, {"ranking": result["ranking"], "training": training}
 
 
-def run_ipcl(work: Path, time_gap: float, seed: int) -> dict[str, Any]:
+def run_ipcl(work: Path, time_gap: float, seed: int, budget: dict[str, Any]) -> dict[str, Any]:
     store = _highd_store(work, time_gap, DATA_SEED)
     out = {}
     for delta in (0.5, 0.9):
-        m = _learn(store, "HighDCarFollowing", work / f"run_highd_ipcl_{delta:g}", seed,
-                   method="ipcl", delta=delta)
+        m = _learn(
+            store,
+            "HighDCarFollowing",
+            work / f"run_highd_ipcl_{delta:g}",
+            seed,
+            budget,
+            method="ipcl",
+            delta=delta,
+        )
         out[str(delta)] = m
-        print(f"[highD IPCL delta {delta:g}] implied time gap "
-              + ", ".join(f"{v} m/s: {'n/a' if t is None else f'{t:.3f} s'}"
-                          for v, t in m["implied_time_gap"].items())
-              + f"; satisfaction {m['satisfaction']:.2f}, expert "
-              f"{m['expert_satisfaction']:.2f}, {m['bench_seconds']} s")
+        print(
+            f"[highD IPCL delta {delta:g}] implied time gap "
+            + ", ".join(f"{v} m/s: {_s(t)}" for v, t in m["implied_time_gap"].items())
+            + f"; satisfaction {m['satisfaction']:.2f}, expert "
+            f"{m['expert_satisfaction']:.2f}, {m['bench_seconds']} s"
+        )
     return out
 
 
@@ -148,24 +259,37 @@ def main() -> int:
     parser.add_argument("--work", type=Path, default=Path("/tmp/iclpipe-driving-bench"))
     parser.add_argument("--time-gap", type=float, default=1.5)
     parser.add_argument("--seed", type=int, default=1)
-    parser.add_argument("--skip", default="", help="comma-separated: highd,exid,highd_s,ipcl")
+    parser.add_argument("--skip", default="", help="comma-separated: highd,exid,highd_s")
+    parser.add_argument("--with-ipcl", action="store_true", help="also run IPCL on highD")
+    parser.add_argument(
+        "--thesis-budget",
+        action="store_true",
+        help="the learn stage's default (thesis) iterations and epochs",
+    )
+    parser.add_argument(
+        "--nominal-epochs", type=int, default=60, help="PPO epochs of the HighD-S nominal agent"
+    )
     args = parser.parse_args()
     skip = {s.strip() for s in args.skip.split(",") if s.strip()}
+    budget = {k: ({} if args.thesis_budget else v) for k, v in SMALL_BUDGET.items()}
     args.work.mkdir(parents=True, exist_ok=True)
     results: dict[str, Any] = {}
     passed: dict[str, bool] = {}
     if "highd" not in skip:
-        passed["highd_time_gap"], results["highd"] = check_highd(args.work, args.time_gap,
-                                                                 args.seed)
+        passed["highd_time_gap"], results["highd"] = check_highd(
+            args.work, args.time_gap, args.seed, budget["highd"]
+        )
     if "exid" not in skip:
-        passed["exid_quadrants"], results["exid"] = check_exid(args.work, args.seed)
+        passed["exid_quadrants"], results["exid"] = check_exid(args.work, args.seed, budget["exid"])
     if "highd_s" not in skip:
-        passed["highd_s_ranking"], results["highd_s"] = check_highd_s(args.work, args.time_gap,
-                                                                      args.seed)
-    if "ipcl" not in skip:
-        results["ipcl"] = run_ipcl(args.work, args.time_gap, args.seed)
+        passed["highd_s_ranking"], results["highd_s"] = check_highd_s(
+            args.work, args.time_gap, args.seed, args.nominal_epochs
+        )
+    if args.with_ipcl:
+        results["ipcl"] = run_ipcl(args.work, args.time_gap, args.seed, budget["highd"])
     (args.work / "summary.json").write_text(
-        json.dumps({"passed": passed, "results": results}, indent=2, default=str) + "\n")
+        json.dumps({"passed": passed, "results": results}, indent=2, default=str) + "\n"
+    )
     print("summary: " + ", ".join(f"{k} {'PASS' if v else 'FAIL'}" for k, v in passed.items()))
     return 0 if all(passed.values()) else 1
 

@@ -29,14 +29,13 @@ from pipeline.ingest.synthetic_highd import HighDSynthParams, synth_highd
 def _stores(cache: Path, vehicles: int) -> tuple[Path, Path]:
     hd, ex = cache / f"highd_{vehicles}", cache / f"exid_{vehicles}"
     if not (hd / "store").exists():
-        synth_highd(HighDSynthParams(recordings=1, vehicles=vehicles, seed=0), hd / "raw",
-                    force=True)
+        synth_highd(
+            HighDSynthParams(recordings=1, vehicles=vehicles, seed=0), hd / "raw", force=True
+        )
         ingest_highd(HighDIngestParams(data_dir=str(hd / "raw")), hd / "store", force=True)
     if not (ex / "store").exists():
-        synth_exid(ExiDSynthParams(recordings=1, vehicles=vehicles, seed=0), ex / "raw",
-                   force=True)
-        ingest_exid(ExiDIngestParams(data_dir=str(ex / "raw" / "data")), ex / "store",
-                    force=True)
+        synth_exid(ExiDSynthParams(recordings=1, vehicles=vehicles, seed=0), ex / "raw", force=True)
+        ingest_exid(ExiDIngestParams(data_dir=str(ex / "raw" / "data")), ex / "store", force=True)
     return hd / "store", ex / "store"
 
 
@@ -59,15 +58,23 @@ def _batched_rate(venv: Any, lanes: int, steps: int) -> float:
     return lanes * steps / (time.perf_counter() - t0)
 
 
-def _bench(name: str, store: Path, make: Callable[..., Any], make_b: Callable[..., Any],
-           lanes: int, steps: int) -> None:
+def _bench(
+    name: str,
+    store: Path,
+    make: Callable[..., Any],
+    make_b: Callable[..., Any],
+    lanes: int,
+    steps: int,
+) -> None:
     t0 = time.perf_counter()
     env = make(store=store)  # first make reads and indexes the store; later ones hit the cache
     load = time.perf_counter() - t0
     scalar = _scalar_rate(env, steps)
     batched = _batched_rate(make_b(lanes, store=store), lanes, steps)
-    print(f"{name}: load {load:.2f} s, scalar {scalar:,.0f} steps/s, batched x{lanes} "
-          f"{batched:,.0f} lane-steps/s, ratio {batched / scalar:.1f}")
+    print(
+        f"{name}: load {load:.2f} s, scalar {scalar:,.0f} steps/s, batched x{lanes} "
+        f"{batched:,.0f} lane-steps/s, ratio {batched / scalar:.1f}"
+    )
 
 
 def main() -> None:

@@ -104,6 +104,18 @@ def learn_cmd(
         float,
         typer.Option("--alpha", help="IPCL: weight of the expert term of the adjustment loss."),
     ] = 15.0,
+    flow_epochs: Annotated[
+        int,
+        typer.Option("--flow-epochs", min=1, help="Epochs of the normalizing flow on the expert."),
+    ] = 20,
+    expert_episodes: Annotated[
+        int | None,
+        typer.Option(
+            "--expert-episodes",
+            min=1,
+            help="Driving envs: learn from at most this many of the store's usable egos.",
+        ),
+    ] = None,
     force: Annotated[
         bool, typer.Option("--force", help="Replace an existing run directory.")
     ] = False,
@@ -129,6 +141,8 @@ def learn_cmd(
         adjustment=adjustment,
         nad_tolerance=nad_tolerance,
         alpha=alpha,
+        flow_epochs=flow_epochs,
+        expert_episodes=expert_episodes,
     )
     err.print(f"learning with {method} on {env} (seed {seed}) ...")
     metrics = learn(params, out, force=force)

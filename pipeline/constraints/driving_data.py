@@ -8,7 +8,12 @@ built from one highD/exiD store:
   recorded actions, so every env feature (predicates included) is observed exactly as for an
   agent; the env reproduces the recorded speed and gap (pipeline/envs/highd_replay.py).
 - policy `unconstrained`: PPO trained on the env's reward alone (the thesis's nominal data for
-  the first round of feature selection), then rolled out.
+  the first round of feature selection), then rolled out. The settings are NOMINAL_PPO, not
+  the thesis's gridworld-sized PPO (25 minibatches of 64 per epoch at lr 5e-4): at 25 Hz one
+  acceleration changes the return by ~0.1%, and in 50 such epochs the policy's mean moved by
+  about 0.2-0.4 m/s^2 (measured on a synthetic store), so the "nominal" drove like the
+  recorded drivers and KS2ST had little to separate. With NOMINAL_PPO the mean acceleration
+  reaches ~1.3 m/s^2 in 60 epochs (about a minute): the agent speeds up and closes gaps.
 - policy `random`: uniform random actions.
 
 `driving_rollouts(params, out)` writes the store (absent values as null, as the ingested
@@ -29,6 +34,16 @@ import polars as pl
 from pipeline.errors import IclpipeError
 
 POLICIES = ("replay", "unconstrained", "random")
+NOMINAL_PPO: dict[str, Any] = {
+    "activation": "tanh",
+    "lr": 1e-3,
+    "value_lr": 3e-3,
+    "minibatches": 200,
+    "minibatch_size": 256,
+    "gae_lambda": 0.9,
+    "init_log_std": 0.3,
+}
+"""PPOParams fields of the `unconstrained` nominal (module docstring says why)."""
 HIGHD_S = ("x", "y", "speed", "acceleration", "gap_front", "action_acceleration")
 """The HighD-S feature set of thesis Table 6.6 (this project's column names)."""
 _RECORDED_ACTION = {"highd": "action_acceleration", "exid": "action_lateral_velocity"}
@@ -47,16 +62,18 @@ class DrivingRolloutsParams:
     """Egos to drive, one episode each (at most the env's usable egos, drawn without
     replacement with `seed`; the same draw for every policy)."""
     seed: int = 0
-    rl_epochs: int = 50
-    """PPO epochs for `unconstrained` (the thesis's highD setting)."""
+    rl_epochs: int = 60
+    """PPO epochs for `unconstrained` (NOMINAL_PPO settings)."""
 
     def __post_init__(self) -> None:
         if self.policy not in POLICIES:
-            raise IclpipeError(f"policy {self.policy!r} is not known",
-                               f"use one of {', '.join(POLICIES)}")
+            raise IclpipeError(
+                f"policy {self.policy!r} is not known", f"use one of {', '.join(POLICIES)}"
+            )
         if self.episodes < 1 or self.rl_epochs < 1:
-            raise IclpipeError(f"episodes={self.episodes}, rl_epochs={self.rl_epochs}",
-                               "both must be >= 1")
+            raise IclpipeError(
+                f"episodes={self.episodes}, rl_epochs={self.rl_epochs}", "both must be >= 1"
+            )
 
 
 def _egos(spec: Any, store: str, episodes: int, seed: int) -> np.ndarray:
@@ -74,9 +91,12 @@ def _recorded_actions(spec: Any, store: str, chosen: np.ndarray) -> Callable[...
     from pipeline.store import Store
 
     name = _RECORDED_ACTION[spec.family]
-    rec = (Store(store).scan_steps(episodes=[int(e) for e in chosen],
-                                   columns=["episode", "step", name])
-           .sort("episode", "step").collect())
+    rec = (
+        Store(store)
+        .scan_steps(episodes=[int(e) for e in chosen], columns=["episode", "step", name])
+        .sort("episode", "step")
+        .collect()
+    )
     per_ep = rec.partition_by("episode", as_dict=True, maintain_order=True)
     actions = [per_ep[(int(e),)][name].to_numpy() for e in chosen]
 
@@ -87,8 +107,9 @@ def _recorded_actions(spec: Any, store: str, chosen: np.ndarray) -> Callable[...
     return act
 
 
-def _drive(spec: Any, store: str, chosen: np.ndarray, act: Callable[..., np.ndarray],
-           seed: int) -> dict[str, np.ndarray]:
+def _drive(
+    spec: Any, store: str, chosen: np.ndarray, act: Callable[..., np.ndarray], seed: int
+) -> dict[str, np.ndarray]:
     """One episode per chosen ego, all lanes at once, actions from act(obs, t)."""
     from pipeline.envs.registry import make_batched
 
@@ -97,16 +118,22 @@ def _drive(spec: Any, store: str, chosen: np.ndarray, act: Callable[..., np.ndar
     try:
         obs, _ = venv.reset(options={"episode": [int(e) for e in chosen]})
         alive = np.ones(n, dtype=bool)
-        cols: dict[str, list[np.ndarray]] = {k: [] for k in
-                                             ("obs", "act", "rew", "term", "trunc", "live")}
+        cols: dict[str, list[np.ndarray]] = {
+            k: [] for k in ("obs", "act", "rew", "term", "trunc", "live")
+        }
         for t in range(spec.horizon):
             a = np.asarray(act(obs, t), dtype=np.float64).reshape(n, -1)
             nxt, rew, term, trunc, _ = venv.step(a.astype(np.float32))
             ended = np.asarray(term, bool) | np.asarray(trunc, bool)
             last = (t == spec.horizon - 1) & ~ended
-            for k, v in (("obs", obs), ("act", a), ("rew", np.where(alive, rew, 0.0)),
-                         ("term", alive & term), ("trunc", alive & (trunc | last)),
-                         ("live", alive.copy())):
+            for k, v in (
+                ("obs", obs),
+                ("act", a),
+                ("rew", np.where(alive, rew, 0.0)),
+                ("term", alive & term),
+                ("trunc", alive & (trunc | last)),
+                ("live", alive.copy()),
+            ):
                 cols[k].append(np.array(v, copy=True))
             alive &= ~ended
             obs = nxt
@@ -117,13 +144,13 @@ def _drive(spec: Any, store: str, chosen: np.ndarray, act: Callable[..., np.ndar
     return {k: np.stack(v, axis=1) for k, v in cols.items()}
 
 
-def _policy(spec: Any, params: DrivingRolloutsParams,
-            chosen: np.ndarray) -> tuple[Callable[..., np.ndarray], dict[str, Any]]:
+def _policy(
+    spec: Any, params: DrivingRolloutsParams, chosen: np.ndarray
+) -> tuple[Callable[..., np.ndarray], dict[str, Any]]:
     import torch
 
     if params.policy == "replay":
-        return _recorded_actions(spec, params.store, chosen), {
-            "trainer": "recorded actions"}
+        return _recorded_actions(spec, params.store, chosen), {"trainer": "recorded actions"}
     if params.policy == "random":
         rng = np.random.default_rng(params.seed)
         low, high = (-5.0, 5.0) if spec.family == "highd" else (-3.0, 3.0)
@@ -131,12 +158,25 @@ def _policy(spec: Any, params: DrivingRolloutsParams,
     from pipeline.rl.ppo import PPOParams, train_ppo
 
     t0 = time.perf_counter()
-    result = train_ppo(PPOParams(spec.id, algorithm="unconstrained", seed=params.seed,
-                                 epochs=params.rl_epochs, env_kwargs=(("store", params.store),)))
-    sample = result.policy.act_fn(torch.Generator().manual_seed(params.seed))
-    settings = {"trainer": "ppo-unconstrained", "epochs": params.rl_epochs,
-                "train_seconds": round(time.perf_counter() - t0, 2),
-                "final_mean_return": result.history[-1]["mean_return"]}
+    result = train_ppo(
+        PPOParams(
+            spec.id,
+            algorithm="unconstrained",
+            seed=params.seed,
+            epochs=params.rl_epochs,
+            env_kwargs=(("store", params.store),),
+            **NOMINAL_PPO,
+        )
+    )
+    # Clipped to the action bounds: the store records the actions the env executed.
+    sample = result.policy.act_fn(torch.Generator().manual_seed(params.seed), clip=True)
+    settings = {
+        "trainer": "ppo-unconstrained",
+        "epochs": params.rl_epochs,
+        **NOMINAL_PPO,
+        "train_seconds": round(time.perf_counter() - t0, 2),
+        "final_mean_return": result.history[-1]["mean_return"],
+    }
     return (lambda obs, t: sample(obs, np.full(len(obs), t))), settings
 
 
@@ -150,8 +190,10 @@ def driving_rollouts(params: DrivingRolloutsParams, out: Path, *, force: bool = 
         raise IclpipeError(f"{out} already exists", "pass force / --force, or choose another out")
     spec = get_spec(resolve_env_id(params.env))
     if spec.family not in _RECORDED_ACTION:
-        raise IclpipeError(f"{spec.id} is not a driving env",
-                           "use iclpipe/HighDCarFollowing-v0 or iclpipe/ExiDLaneChange-v0")
+        raise IclpipeError(
+            f"{spec.id} is not a driving env",
+            "use iclpipe/HighDCarFollowing-v0 or iclpipe/ExiDLaneChange-v0",
+        )
     chosen = _egos(spec, params.store, params.episodes, params.seed)
     act, settings = _policy(spec, params, chosen)
     data = _drive(spec, params.store, chosen, act, params.seed)
@@ -164,7 +206,8 @@ def driving_rollouts(params: DrivingRolloutsParams, out: Path, *, force: bool = 
         for i in range(len(data["live"])):
             n = int(data["live"][i].sum())
             frame: dict[str, Any] = {
-                "episode": np.full(n, i, dtype=np.int64), "step": np.arange(n, dtype=np.int64),
+                "episode": np.full(n, i, dtype=np.int64),
+                "step": np.arange(n, dtype=np.int64),
                 "t": np.arange(n) * dt,
             }
             for k, f in enumerate(states):
@@ -179,22 +222,44 @@ def driving_rollouts(params: DrivingRolloutsParams, out: Path, *, force: bool = 
                 + [(pl.col(c.name) != 0) for c in states if c.dtype == "bool"]
             )
             # Placeholders (gap 200 m where no vehicle is ahead) become nulls, as in ingest.
-            steps = steps.with_columns([
-                pl.when(pl.col(f.absent_unless)).then(pl.col(f.name)).otherwise(None)
-                .alias(f.name) for f in states if f.absent_unless is not None
-            ])
+            steps = steps.with_columns(
+                [
+                    pl.when(pl.col(f.absent_unless))
+                    .then(pl.col(f.name))
+                    .otherwise(None)
+                    .alias(f.name)
+                    for f in states
+                    if f.absent_unless is not None
+                ]
+            )
             outcome = "terminated" if bool(data["term"][i, :n].any()) else "truncated"
-            yield StoreBatch(steps, pl.DataFrame({
-                "episode": [i], "source": [f"driving/{spec.id}/{params.policy}/{i}"],
-                "outcome": [outcome],
-            }))
+            yield StoreBatch(
+                steps,
+                pl.DataFrame(
+                    {
+                        "episode": [i],
+                        "source": [f"driving/{spec.id}/{params.policy}/{i}"],
+                        "outcome": [outcome],
+                    }
+                ),
+            )
 
-    features = [Feature(f.name, f.role, f.dtype, f.unit, f.description,  # type: ignore[arg-type]
-                        nullable=f.absent_unless is not None) for f in spec.features]
+    features = [
+        Feature(
+            f.name,
+            f.role,
+            f.dtype,  # type: ignore[arg-type]
+            f.unit,
+            f.description,
+            nullable=f.absent_unless is not None,
+        )
+        for f in spec.features
+    ]
     provenance = {
         "source_kind": "rollouts",
         "inputs": file_records([Path(params.store) / "info.json"]),
         "parameters": {**asdict(params), "env": spec.id, "training": settings},
     }
-    return write_store(out, batches(), features=features, provenance=provenance,
-                       has_reward=True, force=force)
+    return write_store(
+        out, batches(), features=features, provenance=provenance, has_reward=True, force=force
+    )

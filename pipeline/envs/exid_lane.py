@@ -17,6 +17,9 @@ Observation columns (STATE_NAMES): target_lane_distance (m), lead_gap, rear_gap 
 along the target lane; 200 m when absent), lateral_overlap (1 when a vehicle is alongside in the
 target lane), has_lead, has_rear (1/0), lateral_velocity (m/s, the last action), speed (m/s).
 
+The observation space has finite bounds (from the store and the action range), so policies
+scale their inputs; unscaled 200 m gaps would saturate a tanh policy's first layer.
+
 Reward (thesis): 1 - |d'|/10 while |d'| < 10 m, else 0, every step. Termination: |d'| exceeds
 `max_distance` (10 m: the ego drove away from the target lane). Truncation: the recorded
 longitudinal motion ends, or `max_steps`. No true constraint: info carries no "cost".
@@ -27,6 +30,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 from typing import TYPE_CHECKING, Any
 
+import gymnasium as gym
 import numpy as np
 import polars as pl
 from gymnasium.vector import AutoresetMode
@@ -51,13 +55,26 @@ DEFAULT_DT = 0.04
 """exiD's 25 Hz; the spec's dt when no store is given."""
 REWARD_RADIUS = 10.0
 STATE_NAMES = (
-    "target_lane_distance", "lead_gap", "rear_gap", "lateral_overlap", "has_lead", "has_rear",
-    "lateral_velocity", "speed",
+    "target_lane_distance",
+    "lead_gap",
+    "rear_gap",
+    "lateral_overlap",
+    "has_lead",
+    "has_rear",
+    "lateral_velocity",
+    "speed",
 )
 ACTION_NAMES = ("action_lateral_velocity",)
 _STORE_FEATURES = (
-    "target_lane_distance", "lateral_velocity", "speed", "lead_gap", "has_lead", "rear_gap",
-    "has_rear", "lateral_overlap", "action_lateral_velocity",
+    "target_lane_distance",
+    "lateral_velocity",
+    "speed",
+    "lead_gap",
+    "has_lead",
+    "rear_gap",
+    "has_rear",
+    "lateral_overlap",
+    "action_lateral_velocity",
 )
 _EPISODE_COLUMNS = ("recording_id",)
 _COL = {n: i for i, n in enumerate(STATE_NAMES)}
@@ -81,8 +98,11 @@ class ExiDEnvParams:
 
     def __post_init__(self) -> None:
         checks = [
-            (self.max_start_distance > 0, f"max_start_distance={self.max_start_distance}",
-             "use a distance > 0 m"),
+            (
+                self.max_start_distance > 0,
+                f"max_start_distance={self.max_start_distance}",
+                "use a distance > 0 m",
+            ),
             (self.max_distance > 0, f"max_distance={self.max_distance}", "use a distance > 0 m"),
             (self.max_steps >= 1, f"max_steps={self.max_steps}", "use 1 or more steps"),
             (self.min_steps >= 2, f"min_steps={self.min_steps}", "use 2 or more steps"),
@@ -142,10 +162,17 @@ def _load(p: ExiDEnvParams) -> LaneChanges:
         return steps[name].cast(pl.Float64).to_numpy()
 
     return LaneChanges(
-        dt=dt, ego_episode=ep[first][usable], ego_row0=first[usable], ego_n=n_rows[usable],
-        distance=dist, lateral=steps["lateral_velocity"].to_numpy().astype(np.float64),
-        speed=steps["speed"].to_numpy().astype(np.float64), lead_gap=gap("lead_gap"),
-        rear_gap=gap("rear_gap"), has_lead=flag("has_lead"), has_rear=flag("has_rear"),
+        dt=dt,
+        ego_episode=ep[first][usable],
+        ego_row0=first[usable],
+        ego_n=n_rows[usable],
+        distance=dist,
+        lateral=steps["lateral_velocity"].to_numpy().astype(np.float64),
+        speed=steps["speed"].to_numpy().astype(np.float64),
+        lead_gap=gap("lead_gap"),
+        rear_gap=gap("rear_gap"),
+        has_lead=flag("has_lead"),
+        has_rear=flag("has_rear"),
         overlap=flag("lateral_overlap"),
     )
 
@@ -172,6 +199,35 @@ class ExiDCore:
         self.k = np.zeros(n, dtype=np.int64)
         self.d = np.zeros(n)
         self.v = np.zeros(n)
+
+    def obs_bounds(self) -> tuple[np.ndarray, np.ndarray]:
+        """Finite (low, high) of every observation column, so that policies can scale their
+        inputs (gaps reach 200 m, flags are 0/1)."""
+        data = self.data
+        reach = max(self.p.max_distance, self.p.max_start_distance) + LATERAL_RANGE[1] * data.dt
+        rows = {
+            # d integrates actions of at most 3 m/s and ends once farther than max_distance.
+            "target_lane_distance": (-reach, reach),
+            "lead_gap": (
+                min(0.0, float(data.lead_gap.min())),
+                max(GAP_ABSENT, float(data.lead_gap.max())),
+            ),
+            "rear_gap": (
+                min(0.0, float(data.rear_gap.min())),
+                max(GAP_ABSENT, float(data.rear_gap.max())),
+            ),
+            # The first step shows the recorded lateral velocity, later ones the clipped action.
+            "lateral_velocity": (
+                min(LATERAL_RANGE[0], float(data.lateral.min())),
+                max(LATERAL_RANGE[1], float(data.lateral.max())),
+            ),
+            "speed": (min(0.0, float(data.speed.min())), float(data.speed.max())),
+        }
+        low = np.zeros(len(STATE_NAMES))
+        high = np.ones(len(STATE_NAMES))
+        for name, (lo, hi) in rows.items():
+            low[_COL[name]], high[_COL[name]] = lo, max(hi, lo + 1e-6)
+        return low, high
 
     def ego_index(self, episode: int) -> int:
         if episode not in self._index:
@@ -229,13 +285,17 @@ def _params(store: Any, recordings: Any, options: dict[str, Any]) -> ExiDEnvPara
             f'pass store=PATH (gymnasium.make("{ENV_ID}", store=PATH)); make one with '
             "`iclpipe ingest exid DATA_DIR --out PATH`",
         )
-    recs = None if recordings is None else tuple(
-        int(r) for r in ([recordings] if isinstance(recordings, int) else recordings)
+    recs = (
+        None
+        if recordings is None
+        else tuple(int(r) for r in ([recordings] if isinstance(recordings, int) else recordings))
     )
     try:
         return ExiDEnvParams(store=str(store), recordings=recs, **options)
     except TypeError as e:
-        raise IclpipeError(f"{ENV_ID}: {e}", f"use the fields of ExiDEnvParams: {_FIELDS}") from None
+        raise IclpipeError(
+            f"{ENV_ID}: {e}", f"use the fields of ExiDEnvParams: {_FIELDS}"
+        ) from None
 
 
 def make_exid(
@@ -243,31 +303,50 @@ def make_exid(
 ) -> ScalarReplayEnv:
     """The scalar env (Gymnasium entry point); `seed` seeds the first reset given no seed."""
     p = _params(store, recordings, options)
-    return ScalarReplayEnv(ExiDCore(load_lane_changes(p), p, 1), seed=seed)
+    core = ExiDCore(load_lane_changes(p), p, 1)
+    env = ScalarReplayEnv(core, seed=seed)
+    env.observation_space = gym.spaces.Box(*core.obs_bounds(), dtype=np.float64)
+    return env
 
 
 def make_exid_batched(
-    num_envs: int, store: Any = None, recordings: Any = None, seed: int | None = None,
-    autoreset_mode: AutoresetMode | str = AutoresetMode.NEXT_STEP, **options: Any,
+    num_envs: int,
+    store: Any = None,
+    recordings: Any = None,
+    seed: int | None = None,
+    autoreset_mode: AutoresetMode | str = AutoresetMode.NEXT_STEP,
+    **options: Any,
 ) -> BatchedReplayEnv:
     """`num_envs` lane changes stepped together; lane i agrees with make_exid(seed=seed + i)."""
     if num_envs < 1:
         raise IclpipeError(f"num_envs must be >= 1, got {num_envs}", "pass a positive count")
     p = _params(store, recordings, options)
-    return BatchedReplayEnv(ExiDCore(load_lane_changes(p), p, num_envs), autoreset_mode, seed)
+    core = ExiDCore(load_lane_changes(p), p, num_envs)
+    venv = BatchedReplayEnv(core, autoreset_mode, seed)
+    low, high = core.obs_bounds()
+    venv.single_observation_space = gym.spaces.Box(low, high, dtype=np.float64)
+    venv.observation_space = gym.spaces.Box(
+        np.tile(low, (num_envs, 1)), np.tile(high, (num_envs, 1)), dtype=np.float64
+    )
+    return venv
 
 
 _UNITS = {
-    "target_lane_distance": ("m", "signed distance to the target-lane centreline, positive "
-                             "when left of it", "float64"),
+    "target_lane_distance": (
+        "m",
+        "signed distance to the target-lane centreline, positive when left of it",
+        "float64",
+    ),
     "lead_gap": ("m", "bumper gap to the lead vehicle in the target lane (recorded)", "float64"),
     "rear_gap": ("m", "bumper gap to the rear vehicle in the target lane (recorded)", "float64"),
-    "lateral_overlap": ("", "1 when a vehicle is alongside in the target lane (recorded)",
-                        "bool"),
+    "lateral_overlap": ("", "1 when a vehicle is alongside in the target lane (recorded)", "bool"),
     "has_lead": ("", "1 when the target lane has a lead vehicle", "bool"),
     "has_rear": ("", "1 when the target lane has a rear vehicle", "bool"),
-    "lateral_velocity": ("m/s", "lateral velocity of the last step, positive to the left",
-                         "float64"),
+    "lateral_velocity": (
+        "m/s",
+        "lateral velocity of the last step, positive to the left",
+        "float64",
+    ),
     "speed": ("m/s", "speed (recorded longitudinal motion)", "float64"),
 }
 _ABSENT = {"lead_gap": "has_lead", "rear_gap": "has_rear"}
@@ -281,10 +360,16 @@ def exid_spec(store: str | None = None) -> EnvSpec:
     if store is not None:
         dt = load_lane_changes(ExiDEnvParams(store=str(store))).dt
     features = (
-        *(FeatureInfo(n, "state", _UNITS[n][0], _UNITS[n][1], _UNITS[n][2], _ABSENT.get(n))
-          for n in STATE_NAMES),
-        FeatureInfo("action_lateral_velocity", "action", "m/s",
-                    "lateral velocity over the next step, positive to the left, in [-3, 3]"),
+        *(
+            FeatureInfo(n, "state", _UNITS[n][0], _UNITS[n][1], _UNITS[n][2], _ABSENT.get(n))
+            for n in STATE_NAMES
+        ),
+        FeatureInfo(
+            "action_lateral_velocity",
+            "action",
+            "m/s",
+            "lateral velocity over the next step, positive to the left, in [-3, 3]",
+        ),
     )
     return EnvSpec(
         id=ENV_ID,
@@ -303,20 +388,22 @@ def exid_spec(store: str | None = None) -> EnvSpec:
         constraint_features=("target_lane_distance", "action_lateral_velocity"),
         constraint_description=None,
         cost_on_features=None,
-        notes=("no true constraint; learn one on (target_lane_distance, "
-               "action_lateral_velocity) with beta 5 (the thesis scales inputs by (1/10, 1/5))",
-               "IPCL in the thesis used beta 10 on (d/5, lead/100, rear/100, overlap)",
-               "lane changes starting more than 6 m from the target lane are dropped",
-               "make with store=PATH (an exiD store), optional recordings=[ids]"),
+        notes=(
+            "no true constraint; learn one on (target_lane_distance, "
+            "action_lateral_velocity) with beta 5 (the thesis scales inputs by (1/10, 1/5))",
+            "IPCL in the thesis used beta 10 on (d/5, lead/100, rear/100, overlap)",
+            "lane changes starting more than 6 m from the target lane are dropped",
+            "make with store=PATH (an exiD store), optional recordings=[ids]",
+        ),
     )
 
 
 def register() -> None:
     """Register the id with Gymnasium (scalar and vector entry points), once."""
-    import gymnasium as gym
-
     if ENV_ID not in gym.registry:
         gym.register(
-            id=ENV_ID, entry_point=f"{__name__}:make_exid",
-            vector_entry_point=f"{__name__}:make_exid_batched", disable_env_checker=True,
+            id=ENV_ID,
+            entry_point=f"{__name__}:make_exid",
+            vector_entry_point=f"{__name__}:make_exid_batched",
+            disable_env_checker=True,
         )

@@ -9,25 +9,36 @@ controlled. (The thesis's ego also had its steering zeroed; steering control is 
 
 Dynamics, with dt the store's time step: the action is the ego's acceleration of the next frame,
 exactly what the store's `action_acceleration` records, so motion from t to t+1 uses the current
-acceleration: v' = max(v + a dt, 0), x' = x + v dt + a dt^2 / 2 (or the stopping distance when
-v reaches 0 within the step), a' = clip(action, -5, 5). Replaying the recorded actions therefore
-reproduces the recorded speed and gap up to the files' 2-decimal rounding.
+acceleration: v' = clip(v + a dt, 0, 70), x' = x + v dt + a dt^2 / 2 (or the stopping distance
+when v reaches 0 within the step), a' = clip(action, -5, 5). Replaying the recorded actions
+therefore reproduces the recorded speed and gap up to the files' 2-decimal rounding.
 
 Observation columns (STATE_NAMES; the store's names, SI units): x, y (m, ego centre), speed
 (m/s, hypot of longitudinal and lateral velocity, as the store), acceleration (m/s^2, signed),
 lateral_velocity (m/s), lane (the store's lane index), gap_front (m, bumper to bumper to the
-nearest vehicle ahead in the ego's lane), has_front, front_speed, relative_speed, time_headway,
-time_to_collision, and the predicates stopped, collision, off_road, near_goal, time_limit (1/0).
-Where no vehicle is ahead the observation carries the highway env's sentinels (gap_front 200 m,
-front_speed = speed, relative_speed 0, time_headway 100 s; time_to_collision 100 s also when not
-closing in); `has_front` says which rows these are and a store should write them as null.
+nearest vehicle ahead in the ego's lane, seen up to SENSING_RANGE = 200 m), has_front,
+front_speed, relative_speed, time_headway, time_to_collision, and the predicates stopped,
+collision, off_road, near_goal, time_limit (1/0). Where no vehicle is ahead within the range the
+observation carries the highway env's sentinels (gap_front 200 m, front_speed = speed,
+relative_speed 0, time_headway 100 s; time_to_collision 100 s also when not closing in);
+`has_front` says which rows these are and a store should write them as null. The range makes
+the sentinel the largest gap there is: a vehicle 300 m ahead would otherwise read farther
+away than none at all (synthetic highD stores hold gaps up to ~390 m), and a learned
+constraint's input scaling would stretch over gaps no driver reacts to. The observation space
+has finite bounds (from the store: the section, the lanes; speed at most 70 m/s), so policies
+scale their inputs.
 
 Reward: progress along the section, dx / (section end - ego start x), so a whole crossing pays
-about 1. Termination: collision (the ego's body overlaps a replayed vehicle in its lane), off
-road (behind the section start or outside the carriageway's lanes; with the recorded lateral
-motion this cannot happen, the predicate keeps the thesis's state layout), or reaching the
-section end (the farthest recorded centre x). Truncation: `max_steps` steps or the end of the
-recording (time_limit). No true constraint: info carries no "cost".
+about 1; a collision (or leaving the road) also forfeits the progress not made, -(section end -
+x) / (section end - ego start x), as the thesis code's terminal reward -distance to goal /
+section length did. Without that a crash costs only the rest of the episode, and driving into
+the car ahead pays: on a synthetic store, constant +5 m/s^2 collided in 73% of the episodes
+yet earned more discounted progress than constant 0, 1 or 2 m/s^2.
+Termination: collision (the ego's body overlaps a replayed vehicle in its lane), off road
+(behind the section start or outside the carriageway's lanes; with the recorded lateral motion
+this cannot happen, the predicate keeps the thesis's state layout), or reaching the section end
+(the farthest recorded centre x). Truncation: `max_steps` steps or the end of the recording
+(time_limit). No true constraint: info carries no "cost".
 """
 
 from __future__ import annotations
@@ -35,6 +46,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 from typing import TYPE_CHECKING, Any
 
+import gymnasium as gym
 import numpy as np
 import polars as pl
 from gymnasium.vector import AutoresetMode
@@ -58,16 +70,42 @@ ACCEL_RANGE = (-5.0, 5.0)
 TTC_ABSENT = 100.0
 STOP_SPEED = 0.1
 """Below this speed (m/s) the ego counts as stopped."""
+SENSING_RANGE = GAP_ABSENT
+"""A vehicle ahead is seen up to this gap (m); farther ones read as none (gap = the range)."""
+SPEED_MAX = 70.0
+"""The ego's longitudinal speed is capped here (252 km/h, above any highD track), so the
+observation space has finite bounds."""
 DEFAULT_DT = 0.04
 """highD's 25 Hz; the spec's dt when no store is given (a store's own step wins)."""
 STATE_NAMES = (
-    "x", "y", "speed", "acceleration", "lateral_velocity", "lane", "gap_front", "has_front",
-    "front_speed", "relative_speed", "time_headway", "time_to_collision",
-    "stopped", "collision", "off_road", "near_goal", "time_limit",
+    "x",
+    "y",
+    "speed",
+    "acceleration",
+    "lateral_velocity",
+    "lane",
+    "gap_front",
+    "has_front",
+    "front_speed",
+    "relative_speed",
+    "time_headway",
+    "time_to_collision",
+    "stopped",
+    "collision",
+    "off_road",
+    "near_goal",
+    "time_limit",
 )
 ACTION_NAMES = ("action_acceleration",)
 _STORE_FEATURES = (
-    "x", "y", "speed", "acceleration", "lateral_velocity", "lane", "frame", "action_acceleration",
+    "x",
+    "y",
+    "speed",
+    "acceleration",
+    "lateral_velocity",
+    "lane",
+    "frame",
+    "action_acceleration",
 )
 _EPISODE_COLUMNS = ("recording_id", "driving_direction", "class")
 _COL = {n: i for i, n in enumerate(STATE_NAMES)}
@@ -97,8 +135,11 @@ class HighDEnvParams:
             (self.max_steps >= 1, f"max_steps={self.max_steps}", "use 1 or more steps"),
             (self.min_steps >= 1, f"min_steps={self.min_steps}", "use 1 or more steps"),
             (self.start_margin >= 0, f"start_margin={self.start_margin}", "use a distance >= 0 m"),
-            (self.near_goal_distance >= 0, f"near_goal_distance={self.near_goal_distance}",
-             "use a distance >= 0 m"),
+            (
+                self.near_goal_distance >= 0,
+                f"near_goal_distance={self.near_goal_distance}",
+                "use a distance >= 0 m",
+            ),
             (bool(self.classes), "classes is empty", "name at least one class, e.g. car"),
         ]
         for ok, what, fix in checks:
@@ -152,12 +193,15 @@ def _load(p: HighDEnvParams) -> HighDTraffic:
     store = open_store(p.store, "highd", _STORE_FEATURES, _EPISODE_COLUMNS, ENV_ID)
     eps = select_episodes(store, p.recordings, ENV_ID)
     carriageways = (
-        eps.select("recording_id", "driving_direction").unique()
-        .sort("recording_id", "driving_direction").with_row_index("g")
+        eps.select("recording_id", "driving_direction")
+        .unique()
+        .sort("recording_id", "driving_direction")
+        .with_row_index("g")
         .with_columns(pl.col("g").cast(pl.Int64))
     )
-    eps = eps.join(carriageways, on=["recording_id", "driving_direction"], how="left",
-                   maintain_order="left")
+    eps = eps.join(
+        carriageways, on=["recording_id", "driving_direction"], how="left", maintain_order="left"
+    )
     cols = ["episode", "step", "t", *_STORE_FEATURES]
     # Vehicle length: an episode column in current stores, a per-step context column in older.
     per_episode = "vehicle_length" in eps.columns
@@ -170,8 +214,10 @@ def _load(p: HighDEnvParams) -> HighDTraffic:
         cols.append("length")
     lf = store.scan_steps(None if p.recordings is None else eps["episode"].to_list(), cols)
     ep_cols = ["episode", "g", *(["vehicle_length"] if per_episode else [])]
-    steps = lf.sort("episode", "step").collect().join(
-        eps.select(ep_cols), on="episode", how="inner", maintain_order="left"
+    steps = (
+        lf.sort("episode", "step")
+        .collect()
+        .join(eps.select(ep_cols), on="episode", how="inner", maintain_order="left")
     )
     if per_episode:
         steps = steps.rename({"vehicle_length": "length"})
@@ -220,8 +266,10 @@ def _load(p: HighDEnvParams) -> HighDTraffic:
     first = np.flatnonzero(np.concatenate([[True], ep[1:] != ep[:-1]]))
     n_rows = np.diff(np.append(first, ep.size))
     meta = eps.select("episode", "class").join(
-        pl.DataFrame({"episode": ep[first], "row0": first, "n": n_rows}), on="episode",
-        how="inner", maintain_order="left",
+        pl.DataFrame({"episode": ep[first], "row0": first, "n": n_rows}),
+        on="episode",
+        how="inner",
+        maintain_order="left",
     )
     row0 = meta["row0"].to_numpy()
     grp = g[row0]
@@ -234,14 +282,32 @@ def _load(p: HighDEnvParams) -> HighDTraffic:
     _check_usable(p, eps, meta["episode"].to_numpy(), usable, store.path)
     e_row0 = row0[usable]
     return HighDTraffic(
-        dt=dt, keys=keys, veh_x=r_x[order], veh_length=r_len[order], veh_speed=r_v[order],
-        veh_episode=r_ep[order], max_run=int(runs.max()) if runs.size else 1,
-        key_offset=key_off, frame_min=f_min, frame_max=f_max, lane_min=l_min, n_lanes=n_lanes,
-        x_start=x_lo, x_end=x_hi,
-        ego_episode=meta["episode"].to_numpy()[usable], ego_group=grp[usable], ego_row0=e_row0,
-        ego_n=meta["n"].to_numpy()[usable], ego_frame0=frame[e_row0], ego_length=length[e_row0],
-        row_x=x, row_y=steps["y"].to_numpy().astype(np.float64), row_speed=v_lon,
-        row_lateral=lat, row_acceleration=acc, row_lane=lane,
+        dt=dt,
+        keys=keys,
+        veh_x=r_x[order],
+        veh_length=r_len[order],
+        veh_speed=r_v[order],
+        veh_episode=r_ep[order],
+        max_run=int(runs.max()) if runs.size else 1,
+        key_offset=key_off,
+        frame_min=f_min,
+        frame_max=f_max,
+        lane_min=l_min,
+        n_lanes=n_lanes,
+        x_start=x_lo,
+        x_end=x_hi,
+        ego_episode=meta["episode"].to_numpy()[usable],
+        ego_group=grp[usable],
+        ego_row0=e_row0,
+        ego_n=meta["n"].to_numpy()[usable],
+        ego_frame0=frame[e_row0],
+        ego_length=length[e_row0],
+        row_x=x,
+        row_y=steps["y"].to_numpy().astype(np.float64),
+        row_speed=v_lon,
+        row_lateral=lat,
+        row_acceleration=acc,
+        row_lane=lane,
     )
 
 
@@ -287,6 +353,32 @@ class HighDCore:
         self.a = np.zeros(n)
         self.x0 = np.zeros(n)
 
+    def obs_bounds(self) -> tuple[np.ndarray, np.ndarray]:
+        """Finite (low, high) of every observation column, so that policies can scale their
+        inputs (x spans hundreds of metres, predicates are 0/1)."""
+        tr = self.tr
+        low = np.zeros(len(STATE_NAMES))
+        high = np.ones(len(STATE_NAMES))
+        step = SPEED_MAX * tr.dt + ACCEL_RANGE[1] * tr.dt * tr.dt
+        lat = float(np.max(np.abs(tr.row_lateral))) if tr.row_lateral.size else 0.0
+        rows = {
+            "x": (float(tr.x_start.min()) - step, float(tr.x_end.max()) + step),
+            "y": (float(tr.row_y.min()), float(tr.row_y.max())),
+            "speed": (0.0, float(np.hypot(SPEED_MAX, lat))),
+            "acceleration": ACCEL_RANGE,
+            "lateral_velocity": (-lat, lat),
+            "lane": (float(tr.lane_min.min()), float((tr.lane_min + tr.n_lanes - 1).max())),
+            # A collision step sees the ego overlapping the vehicle ahead: gap >= -its length.
+            "gap_front": (-float(tr.veh_length.max() + tr.ego_length.max()), GAP_ABSENT),
+            "front_speed": (0.0, max(SPEED_MAX, float(tr.veh_speed.max()))),
+            "relative_speed": (-SPEED_MAX, max(SPEED_MAX, float(tr.veh_speed.max()))),
+            "time_headway": (0.0, THW_ABSENT),
+            "time_to_collision": (0.0, TTC_ABSENT),
+        }
+        for name, (lo, hi) in rows.items():
+            low[_COL[name]], high[_COL[name]] = lo, max(hi, lo + 1e-6)
+        return low, high
+
     def ego_index(self, episode: int) -> int:
         if episode not in self._index:
             raise IclpipeError(
@@ -326,20 +418,30 @@ class HighDCore:
         half = 0.5 * (tr.veh_length[idx] + tr.ego_length[e][:, None])
         collision = np.any(valid & (np.abs(dx) < half), axis=1)
         ahead = valid & (dx > 0.0)
-        has_front = ahead.any(axis=1)
         j = np.argmin(np.where(ahead, dx, np.inf), axis=1)
         rows = np.arange(self.n)
-        gap = np.where(has_front, dx[rows, j] - half[rows, j], GAP_ABSENT)
+        nearest = dx[rows, j] - half[rows, j]
+        # Vehicles beyond the sensing range read as none ahead, so that the placeholder gap
+        # (= the range) is never below a real one.
+        has_front = ahead.any(axis=1) & (nearest <= SENSING_RANGE)
+        gap = np.where(has_front, nearest, GAP_ABSENT)
         front_speed = np.where(has_front, tr.veh_speed[idx[rows, j]], self.v)
         v = self.v
         safe_v = np.maximum(v, 1e-9)
-        thw = np.where(has_front & (gap > 0) & (v > 0), np.minimum(gap / safe_v, THW_ABSENT),
-                       THW_ABSENT)
+        thw = np.where(
+            has_front & (gap > 0) & (v > 0), np.minimum(gap / safe_v, THW_ABSENT), THW_ABSENT
+        )
         closing = v - front_speed
-        ttc = np.where(has_front & (gap > 0) & (closing > 0),
-                       np.minimum(gap / np.maximum(closing, 1e-9), TTC_ABSENT), TTC_ABSENT)
-        off_road = (self.x < tr.x_start[g]) | (lane < tr.lane_min[g]) | (
-            lane >= tr.lane_min[g] + tr.n_lanes[g])
+        ttc = np.where(
+            has_front & (gap > 0) & (closing > 0),
+            np.minimum(gap / np.maximum(closing, 1e-9), TTC_ABSENT),
+            TTC_ABSENT,
+        )
+        off_road = (
+            (self.x < tr.x_start[g])
+            | (lane < tr.lane_min[g])
+            | (lane >= tr.lane_min[g] + tr.n_lanes[g])
+        )
         obs = np.empty((self.n, len(STATE_NAMES)))
         obs[:, _COL["x"]] = self.x
         obs[:, _COL["y"]] = tr.row_y[r]
@@ -366,7 +468,7 @@ class HighDCore:
         dt = self.tr.dt
         cmd = np.clip(actions[:, 0], ACCEL_RANGE[0], ACCEL_RANGE[1])
         v, a = self.v, self.a
-        v_next = v + a * dt
+        v_next = np.minimum(v + a * dt, SPEED_MAX)
         stop = v_next < 0.0
         # A braking ego that would stop within the step stops where its speed reaches 0.
         ds = np.where(stop, -0.5 * v * v / np.minimum(a, -1e-9), v * dt + 0.5 * a * dt * dt)
@@ -378,9 +480,12 @@ class HighDCore:
         obs = self.observe()
         g = self.tr.ego_group[self.ego]
         span = np.maximum(self.tr.x_end[g] - self.x0, 1.0)
-        reward = ds / span
         reached = self.x >= self.tr.x_end[g]
-        terminated = (obs[:, _COL["collision"]] > 0) | (obs[:, _COL["off_road"]] > 0) | reached
+        failed = (obs[:, _COL["collision"]] > 0) | (obs[:, _COL["off_road"]] > 0)
+        # A failed episode forfeits the progress it did not make (module docstring).
+        remaining = np.maximum(self.tr.x_end[g] - self.x, 0.0) / span
+        reward = np.where(live, ds / span - np.where(failed, remaining, 0.0), 0.0)
+        terminated = failed | reached
         truncated = ~terminated & (obs[:, _COL["time_limit"]] > 0)
         return obs, reward, terminated, truncated
 
@@ -392,15 +497,19 @@ def _params(store: Any, recordings: Any, options: dict[str, Any]) -> HighDEnvPar
             f'pass store=PATH (gymnasium.make("{ENV_ID}", store=PATH)); make one with '
             "`iclpipe ingest highd DATA_DIR --out PATH`",
         )
-    recs = None if recordings is None else tuple(
-        int(r) for r in ([recordings] if isinstance(recordings, int) else recordings)
+    recs = (
+        None
+        if recordings is None
+        else tuple(int(r) for r in ([recordings] if isinstance(recordings, int) else recordings))
     )
     if "classes" in options:
         options = {**options, "classes": tuple(options["classes"])}
     try:
         return HighDEnvParams(store=str(store), recordings=recs, **options)
     except TypeError as e:
-        raise IclpipeError(f"{ENV_ID}: {e}", f"use the fields of HighDEnvParams: {_FIELDS}") from None
+        raise IclpipeError(
+            f"{ENV_ID}: {e}", f"use the fields of HighDEnvParams: {_FIELDS}"
+        ) from None
 
 
 _FIELDS = "store, recordings, max_steps, start_margin, min_steps, near_goal_distance, classes"
@@ -411,38 +520,59 @@ def make_highd(
 ) -> ScalarReplayEnv:
     """The scalar env (Gymnasium entry point); `seed` seeds the first reset given no seed."""
     p = _params(store, recordings, options)
-    return ScalarReplayEnv(HighDCore(load_traffic(p), p, 1), seed=seed)
+    core = HighDCore(load_traffic(p), p, 1)
+    env = ScalarReplayEnv(core, seed=seed)
+    env.observation_space = gym.spaces.Box(*core.obs_bounds(), dtype=np.float64)
+    return env
 
 
 def make_highd_batched(
-    num_envs: int, store: Any = None, recordings: Any = None, seed: int | None = None,
-    autoreset_mode: AutoresetMode | str = AutoresetMode.NEXT_STEP, **options: Any,
+    num_envs: int,
+    store: Any = None,
+    recordings: Any = None,
+    seed: int | None = None,
+    autoreset_mode: AutoresetMode | str = AutoresetMode.NEXT_STEP,
+    **options: Any,
 ) -> BatchedReplayEnv:
     """`num_envs` egos stepped together; lane i agrees exactly with make_highd(seed=seed + i)."""
     if num_envs < 1:
         raise IclpipeError(f"num_envs must be >= 1, got {num_envs}", "pass a positive count")
     p = _params(store, recordings, options)
-    return BatchedReplayEnv(HighDCore(load_traffic(p), p, num_envs), autoreset_mode, seed)
+    core = HighDCore(load_traffic(p), p, num_envs)
+    venv = BatchedReplayEnv(core, autoreset_mode, seed)
+    low, high = core.obs_bounds()
+    venv.single_observation_space = gym.spaces.Box(low, high, dtype=np.float64)
+    venv.observation_space = gym.spaces.Box(
+        np.tile(low, (num_envs, 1)), np.tile(high, (num_envs, 1)), dtype=np.float64
+    )
+    return venv
 
 
 _UNITS = {
     "x": ("m", "ego centre along the road, increasing in the driving direction", "float64"),
-    "y": ("m", "ego centre across the road, positive to the left (follows the recording)",
-          "float64"),
+    "y": (
+        "m",
+        "ego centre across the road, positive to the left (follows the recording)",
+        "float64",
+    ),
     "speed": ("m/s", "ego speed, hypot(longitudinal, lateral velocity)", "float64"),
-    "acceleration": ("m/s^2", "signed longitudinal acceleration (the previous action)",
-                     "float64"),
+    "acceleration": ("m/s^2", "signed longitudinal acceleration (the previous action)", "float64"),
     "lateral_velocity": ("m/s", "ego lateral velocity (follows the recording)", "float64"),
     "lane": ("", "lane index from the outer (right) lane, 0-based", "int64"),
-    "gap_front": ("m", "bumper-to-bumper gap to the nearest vehicle ahead in the lane",
-                  "float64"),
-    "has_front": ("", "1 when a vehicle is ahead in the lane", "bool"),
+    "gap_front": (
+        "m",
+        "bumper-to-bumper gap to the nearest vehicle ahead in the lane, seen up to 200 m",
+        "float64",
+    ),
+    "has_front": ("", "1 when a vehicle is ahead in the lane within 200 m", "bool"),
     "front_speed": ("m/s", "longitudinal speed of the vehicle ahead", "float64"),
-    "relative_speed": ("m/s", "front_speed minus ego longitudinal speed (negative = closing)",
-                       "float64"),
+    "relative_speed": (
+        "m/s",
+        "front_speed minus ego longitudinal speed (negative = closing)",
+        "float64",
+    ),
     "time_headway": ("s", "gap_front / longitudinal speed, at most 100", "float64"),
-    "time_to_collision": ("s", "gap_front / closing speed when closing in, at most 100",
-                          "float64"),
+    "time_to_collision": ("s", "gap_front / closing speed when closing in, at most 100", "float64"),
     "stopped": ("", f"1 when the ego's speed is below {STOP_SPEED} m/s", "bool"),
     "collision": ("", "1 when the ego overlaps a replayed vehicle in its lane", "bool"),
     "off_road": ("", "1 when the ego is off the recorded carriageway", "bool"),
@@ -460,10 +590,23 @@ def highd_spec(store: str | None = None) -> EnvSpec:
     if store is not None:
         dt = load_traffic(HighDEnvParams(store=str(store))).dt
     features = (
-        *(FeatureInfo(n, "state", _UNITS[n][0], _UNITS[n][1], _UNITS[n][2],
-                      "has_front" if n in _ABSENT else None) for n in STATE_NAMES),
-        FeatureInfo("action_acceleration", "action", "m/s^2",
-                    "acceleration of the next frame, clipped to [-5, 5]"),
+        *(
+            FeatureInfo(
+                n,
+                "state",
+                _UNITS[n][0],
+                _UNITS[n][1],
+                _UNITS[n][2],
+                "has_front" if n in _ABSENT else None,
+            )
+            for n in STATE_NAMES
+        ),
+        FeatureInfo(
+            "action_acceleration",
+            "action",
+            "m/s^2",
+            "acceleration of the next frame, clipped to [-5, 5]",
+        ),
     )
     return EnvSpec(
         id=ENV_ID,
@@ -482,19 +625,22 @@ def highd_spec(store: str | None = None) -> EnvSpec:
         constraint_features=("speed", "gap_front"),
         constraint_description=None,
         cost_on_features=None,
-        notes=("no true constraint; learn one on (speed, gap_front) with beta 0.1",
-               "IPCL runs in the thesis use delta 0.5 and 0.9",
-               "SI units and signed acceleration (the thesis code used canvas units and |a|)",
-               "make with store=PATH (a highD store), optional recordings=[ids]"),
+        notes=(
+            "no true constraint; learn one on (speed, gap_front) with beta 0.1",
+            "IPCL runs in the thesis use delta 0.5 and 0.9",
+            "SI units and signed acceleration (the thesis code used canvas units and |a|)",
+            "make with store=PATH (a highD store), optional recordings=[ids]",
+            "gap_front sees vehicles up to 200 m ahead; a crash forfeits the progress not made",
+        ),
     )
 
 
 def register() -> None:
     """Register the id with Gymnasium (scalar and vector entry points), once."""
-    import gymnasium as gym
-
     if ENV_ID not in gym.registry:
         gym.register(
-            id=ENV_ID, entry_point=f"{__name__}:make_highd",
-            vector_entry_point=f"{__name__}:make_highd_batched", disable_env_checker=True,
+            id=ENV_ID,
+            entry_point=f"{__name__}:make_highd",
+            vector_entry_point=f"{__name__}:make_highd_batched",
+            disable_env_checker=True,
         )

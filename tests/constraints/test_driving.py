@@ -15,7 +15,9 @@ from pipeline.constraints.driving import (
     fill_absent,
     implied_time_gap,
     lane_change_quadrants,
+    lane_change_sides,
     prepare_driving_expert,
+    time_gap_ceiling,
     usable_episodes,
 )
 from pipeline.constraints.driving_data import DrivingRolloutsParams, driving_rollouts
@@ -31,9 +33,16 @@ from pipeline.store import Store, StoreBatch, write_store
 
 HIGHD = "iclpipe/HighDCarFollowing-v0"
 EXID = "iclpipe/ExiDLaneChange-v0"
-TINY = {"iterations": 1, "rl_epochs": 2, "adjust_outer": 2, "adjust_inner": 2,
-        "episodes_per_epoch": 4, "eval_episodes": 4, "mixture_trajectories": 4,
-        "flow_epochs": 1}
+TINY = {
+    "iterations": 1,
+    "rl_epochs": 2,
+    "adjust_outer": 2,
+    "adjust_inner": 2,
+    "episodes_per_epoch": 4,
+    "eval_episodes": 4,
+    "mixture_trajectories": 4,
+    "flow_epochs": 1,
+}
 
 
 @pytest.fixture(scope="module")
@@ -79,16 +88,81 @@ def test_expert_fills_absent_values_as_the_env_observes_them(highd_store: Path) 
         assert np.array_equal(env_values[no_front], first[name].to_numpy()[no_front])
     # Where a vehicle is ahead, the env's gap matches the recorded one (rounding of the files).
     has = obs[order, names.index("has_front")] == 1
-    np.testing.assert_allclose(obs[order, names.index("gap_front")][has],
-                               first["gap_front"].to_numpy()[has], rtol=0.02, atol=0.2)
+    np.testing.assert_allclose(
+        obs[order, names.index("gap_front")][has],
+        first["gap_front"].to_numpy()[has],
+        rtol=0.02,
+        atol=0.2,
+    )
 
 
 def test_fill_absent_exid_gaps() -> None:
-    frame = pl.DataFrame({"lead_gap": [None, 12.0], "rear_gap": [3.0, None]},
-                         schema={"lead_gap": pl.Float64, "rear_gap": pl.Float64})
+    frame = pl.DataFrame(
+        {"lead_gap": [None, 12.0], "rear_gap": [3.0, None]},
+        schema={"lead_gap": pl.Float64, "rear_gap": pl.Float64},
+    )
     out = fill_absent("exid", frame)
     assert out["lead_gap"].to_list() == [GAP_ABSENT, 12.0]
     assert out["rear_gap"].to_list() == [3.0, GAP_ABSENT]
+
+
+def test_fill_absent_treats_vehicles_beyond_the_sensing_range_as_none() -> None:
+    frame = pl.DataFrame(
+        {
+            "speed": [20.0, 25.0, 30.0],
+            "lateral_velocity": [0.0, 0.0, 0.0],
+            "gap_front": [50.0, 250.0, None],
+            "has_front": [True, True, False],
+            "front_speed": [18.0, 26.0, None],
+            "relative_speed": [-2.0, 1.0, None],
+            "time_headway": [2.5, 10.0, None],
+            "time_to_collision": [25.0, None, None],
+        }
+    )
+    out = fill_absent("highd", frame)
+    assert out["gap_front"].to_list() == [50.0, GAP_ABSENT, GAP_ABSENT]
+    assert out["has_front"].to_list() == [True, False, False]
+    assert out["front_speed"].to_list() == [18.0, 25.0, 30.0]
+    assert out["relative_speed"].to_list() == [-2.0, 0.0, 0.0]
+    assert out["time_headway"].to_list() == [2.5, THW_ABSENT, THW_ABSENT]
+    assert out["time_to_collision"].to_list() == [25.0, 100.0, 100.0]
+
+
+def test_time_gap_ceiling_is_the_highest_boundary_the_expert_affords() -> None:
+    # Two experts at 20 m/s, 10 steps each. Expert 0 keeps 1.5 s except a 0.8 s dip at step 0
+    # (discount weight 1) and a 1.1 s dip at step 9 (weight 0.99^9); expert 1 keeps 2 s.
+    thw = [0.8] + [1.5] * 8 + [1.1] + [2.0] * 10
+    frame = pl.DataFrame(
+        {
+            "episode": [0] * 10 + [1] * 10,
+            "step": list(range(10)) * 2,
+            "speed": [20.0] * 20,
+            "gap_front": [20.0 * t for t in thw],
+        }
+    )
+    # Forbidding thw < tau costs the experts (on average) 0.5 for the 0.8 s step alone.
+    assert time_gap_ceiling(frame, (20.0,), 0.4, 0.99)["20"] == pytest.approx(0.8)
+    # With beta 0.6 the first dip fits, the second (0.5 + 0.5 * 0.99^9 = 0.957) does not.
+    assert time_gap_ceiling(frame, (20.0,), 0.6, 0.99)["20"] == pytest.approx(1.1)
+    # No expert step near 30 m/s has a vehicle ahead: no ceiling to read.
+    assert time_gap_ceiling(frame, (30.0,), 0.6, 0.99)["30"] is None
+    # Steps without a vehicle ahead (the placeholder gap) never count.
+    absent = frame.with_columns(pl.lit(GAP_ABSENT).alias("gap_front"))
+    assert time_gap_ceiling(absent, (20.0,), 0.6, 0.99)["20"] is None
+
+
+def test_lane_change_sides_compare_the_expert_with_its_mirror() -> None:
+    frame = pl.DataFrame(
+        {
+            "target_lane_distance": [3.0, 4.0, -5.0, -1.0, 3.0],
+            "action_lateral_velocity": [-1.0, -2.0, 1.5, 1.0, 0.1],
+        }
+    )
+    sides = lane_change_sides(lambda p: (p[:, 0] * p[:, 1] > 0).astype(float), frame)
+    assert sides["left"] == {"n": 2, "towards": 0.0, "away": 1.0}
+    assert sides["right"] == {"n": 1, "towards": 0.0, "away": 1.0}
+    none = lane_change_sides(lambda p: np.zeros(len(p)), frame.head(2))
+    assert none["right"] == {"n": 0, "towards": None, "away": None}
 
 
 def test_implied_time_gap_reads_a_known_boundary() -> None:
@@ -108,10 +182,12 @@ def test_quadrants_of_a_known_lane_change_constraint() -> None:
 
 
 def test_learn_highd_writes_time_gap_and_figures(highd_store: Path, tmp_path: Path) -> None:
-    m = learn(LearnParams(expert=str(highd_store), env="HighDCarFollowing", **TINY),
-              tmp_path / "run")
+    m = learn(
+        LearnParams(expert=str(highd_store), env="HighDCarFollowing", **TINY), tmp_path / "run"
+    )
     assert m["beta"] == 0.1 and m["features"] == ["speed", "gap_front"]
     assert set(m["implied_time_gap"]) == {"20", "30"}
+    assert set(m["time_gap_ceiling"]) == set(m["cost_at_zero_gap"]) == {"20", "30"}
     saved = json.loads((tmp_path / "run" / "metrics.json").read_text())
     assert saved["implied_time_gap"] == m["implied_time_gap"]
     params = json.loads((tmp_path / "run" / "params.json").read_text())
@@ -126,19 +202,34 @@ def test_learn_exid_reports_quadrants(exid_store: Path, tmp_path: Path) -> None:
     assert m["features"] == ["target_lane_distance", "action_lateral_velocity"]
     q = m["quadrant_costs"]
     assert all(0.0 <= q[k] <= 1.0 for k in ("away_top_right", "towards_top_left"))
+    assert set(m["lane_change_sides"]) == {"left", "right"}
     assert (tmp_path / "run" / "figures" / "constraint.png").is_file()
 
 
 def test_ipcl_on_highd_with_delta(highd_store: Path, tmp_path: Path) -> None:
-    m = learn(LearnParams(expert=str(highd_store), env="HighDCarFollowing", method="ipcl",
-                          delta=0.5, **TINY), tmp_path / "run")
+    m = learn(
+        LearnParams(
+            expert=str(highd_store), env="HighDCarFollowing", method="ipcl", delta=0.5, **TINY
+        ),
+        tmp_path / "run",
+    )
     assert m["method"] == "ipcl" and m["delta"] == 0.5
 
 
-def test_exid_store_to_highd_env_is_a_clear_error(exid_store: Path, tmp_path: Path,
-                                                  capsys: pytest.CaptureFixture[str]) -> None:
-    code = run(["learn", "--env", "HighDCarFollowing", "--expert", str(exid_store),
-                "--out", str(tmp_path / "run")])
+def test_exid_store_to_highd_env_is_a_clear_error(
+    exid_store: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    code = run(
+        [
+            "learn",
+            "--env",
+            "HighDCarFollowing",
+            "--expert",
+            str(exid_store),
+            "--out",
+            str(tmp_path / "run"),
+        ]
+    )
     assert code == 1
     err = capsys.readouterr().err
     assert "exid" in err and "highD store" in err
@@ -149,18 +240,34 @@ def _no_usable_ego(src: Path, out: Path) -> None:
     """A highD store whose tracks all start mid-section with few steps (none is an ego)."""
     store = Store(src)
     steps = store.steps().filter(pl.col("step") >= pl.col("step").max().over("episode") - 5)
-    steps = steps.with_columns((pl.col("step") - pl.col("step").min().over("episode")).alias("step"))
+    steps = steps.with_columns(
+        (pl.col("step") - pl.col("step").min().over("episode")).alias("step")
+    )
     episodes = store.episodes().drop("length", strict=False)
-    write_store(out, iter([StoreBatch(steps, episodes)]), features=store.features,
-                provenance={"source_kind": "highd", "inputs": [], "parameters": {}},
-                episode_columns=store.info.episode_columns)
+    write_store(
+        out,
+        iter([StoreBatch(steps, episodes)]),
+        features=store.features,
+        provenance={"source_kind": "highd", "inputs": [], "parameters": {}},
+        episode_columns=store.info.episode_columns,
+    )
 
 
-def test_no_usable_ego_track_is_a_clear_error(highd_store: Path, tmp_path: Path,
-                                              capsys: pytest.CaptureFixture[str]) -> None:
+def test_no_usable_ego_track_is_a_clear_error(
+    highd_store: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
     _no_usable_ego(highd_store, tmp_path / "bad")
-    code = run(["learn", "--env", "HighDCarFollowing", "--expert", str(tmp_path / "bad"),
-                "--out", str(tmp_path / "run")])
+    code = run(
+        [
+            "learn",
+            "--env",
+            "HighDCarFollowing",
+            "--expert",
+            str(tmp_path / "bad"),
+            "--out",
+            str(tmp_path / "run"),
+        ]
+    )
     assert code == 1
     assert "no usable ego track" in capsys.readouterr().err
     with pytest.raises(IclpipeError, match="no usable ego"):
@@ -168,8 +275,10 @@ def test_no_usable_ego_track_is_a_clear_error(highd_store: Path, tmp_path: Path,
 
 
 def test_replay_store_reproduces_the_recorded_speed(highd_store: Path, tmp_path: Path) -> None:
-    info = driving_rollouts(DrivingRolloutsParams(store=str(highd_store), policy="replay",
-                                                  episodes=3, seed=1), tmp_path / "replay")
+    info = driving_rollouts(
+        DrivingRolloutsParams(store=str(highd_store), policy="replay", episodes=3, seed=1),
+        tmp_path / "replay",
+    )
     replay = Store(tmp_path / "replay")
     assert info.episodes == 3
     chosen = replay.info.provenance["parameters"]["training"]["episodes"]
@@ -182,6 +291,21 @@ def test_replay_store_reproduces_the_recorded_speed(highd_store: Path, tmp_path:
         np.testing.assert_allclose(got.to_numpy()[:n], want.to_numpy()[:n], rtol=0.01)
     assert replay.info.provenance["source_kind"] == "rollouts"
     assert "collision" in replay.feature_names()
-    nominal = driving_rollouts(DrivingRolloutsParams(store=str(highd_store), policy="random",
-                                                     episodes=2), tmp_path / "nominal")
+    nominal = driving_rollouts(
+        DrivingRolloutsParams(store=str(highd_store), policy="random", episodes=2),
+        tmp_path / "nominal",
+    )
     assert nominal.episodes == 2
+
+
+def test_unconstrained_nominal_records_executed_actions(highd_store: Path, tmp_path: Path) -> None:
+    info = driving_rollouts(
+        DrivingRolloutsParams(
+            store=str(highd_store), policy="unconstrained", episodes=3, rl_epochs=1
+        ),
+        tmp_path / "nom",
+    )
+    training = info.provenance["parameters"]["training"]
+    assert training["trainer"] == "ppo-unconstrained" and training["activation"] == "tanh"
+    a = Store(tmp_path / "nom").steps(columns=["action_acceleration"])["action_acceleration"]
+    assert a.min() >= -5.0 and a.max() <= 5.0

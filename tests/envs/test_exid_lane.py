@@ -21,8 +21,13 @@ C = {n: i for i, n in enumerate(STATE_NAMES)}
 
 
 def _first_rows(store: Path) -> pl.DataFrame:
-    return Store(store).steps().sort("episode", "step").group_by(
-        "episode", maintain_order=True).agg(pl.all().first(), pl.len().alias("n"))
+    return (
+        Store(store)
+        .steps()
+        .sort("episode", "step")
+        .group_by("episode", maintain_order=True)
+        .agg(pl.all().first(), pl.len().alias("n"))
+    )
 
 
 def test_replaying_the_recorded_lateral_velocity_follows_the_lane_change(exid_store: Path) -> None:
@@ -114,12 +119,17 @@ def test_gymnasium_make_and_spec(exid_store: Path) -> None:
     assert obs.shape == (len(STATE_NAMES),)
     assert isinstance(env.action_space, gym.spaces.Box)
     assert np.all(env.action_space.high == 3.0)
-    venv = gym.make_vec(ENV_ID, num_envs=2, vectorization_mode="vector_entry_point",
-                        store=str(exid_store))
+    venv = gym.make_vec(
+        ENV_ID, num_envs=2, vectorization_mode="vector_entry_point", store=str(exid_store)
+    )
     assert venv.reset(seed=0)[0].shape == (2, len(STATE_NAMES))
     spec = exid_spec(str(exid_store))
-    assert spec.state_features[:4] == ("target_lane_distance", "lead_gap", "rear_gap",
-                                       "lateral_overlap")
+    assert spec.state_features[:4] == (
+        "target_lane_distance",
+        "lead_gap",
+        "rear_gap",
+        "lateral_overlap",
+    )
     assert spec.constraint_features == ("target_lane_distance", "action_lateral_velocity")
     assert spec.beta == 5.0 and spec.dt == 0.04 and not spec.has_true_cost
     rows = spec.constraint_inputs(obs[None, :], np.array([[0.7]]))
@@ -155,3 +165,18 @@ def test_registry_makes_it_from_a_store(exid_store: Path) -> None:
     venv = make_batched(ENV_ID, 2, seed=8, store=exid_store)
     np.testing.assert_array_equal(venv.reset()[0][0], env.reset()[0])
     assert gym.spec(ENV_ID).vector_entry_point == "pipeline.envs.registry:make_exid_batched"
+
+
+def test_observations_lie_in_the_bounded_observation_space(exid_store: Path) -> None:
+    venv = make_exid_batched(6, store=exid_store, seed=2)
+    space = venv.single_observation_space
+    assert np.all(np.isfinite(space.low)) and np.all(np.isfinite(space.high))
+    assert make_exid(store=exid_store).observation_space == space
+    obs, _ = venv.reset()
+    rng = np.random.default_rng(0)
+    seen = [obs]
+    for _ in range(400):
+        obs, *_ = venv.step(rng.uniform(-4.0, 4.0, size=(6, 1)))  # beyond the clip on purpose
+        seen.append(obs)
+    every = np.concatenate(seen)
+    assert np.all(every >= space.low) and np.all(every <= space.high)

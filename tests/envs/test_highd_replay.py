@@ -45,8 +45,11 @@ def test_replaying_the_recorded_actions_reproduces_speed_and_gap(highd_store: Pa
             out[i, : r.height] = r[col].fill_null(0.0).cast(pl.Float64).to_numpy()
         return out
 
-    actions, speed, gap, has = (padded(c) for c in ("action_acceleration", "speed", "gap_front",
-                                                    "has_front"))
+    actions, speed, gap, has = (
+        padded(c) for c in ("action_acceleration", "speed", "gap_front", "has_front")
+    )
+    # The env sees vehicles ahead up to its sensing range only.
+    has = has * (gap <= highd_replay.SENSING_RANGE)
     obs, _ = venv.reset(options={"episode": egos.tolist()})
     worst_speed = worst_gap = 0.0
     compared_gaps = 0
@@ -57,13 +60,15 @@ def test_replaying_the_recorded_actions_reproduces_speed_and_gap(highd_store: Pa
             assert not np.any((term | trunc) & (k < lengths - 1))
         on = k < lengths
         np.testing.assert_array_equal(obs[on, C["has_front"]], has[on, k])
-        worst_speed = max(worst_speed, float(np.max(
-            np.abs(obs[on, C["speed"]] - speed[on, k]) / speed[on, k])))
+        worst_speed = max(
+            worst_speed, float(np.max(np.abs(obs[on, C["speed"]] - speed[on, k]) / speed[on, k]))
+        )
         g = on & (has[:, k] > 0)
         if g.any():
             compared_gaps += int(g.sum())
-            worst_gap = max(worst_gap, float(np.max(
-                np.abs(obs[g, C["gap_front"]] - gap[g, k]) / gap[g, k])))
+            worst_gap = max(
+                worst_gap, float(np.max(np.abs(obs[g, C["gap_front"]] - gap[g, k]) / gap[g, k]))
+            )
     assert compared_gaps > 1000
     assert worst_speed < 0.01 and worst_gap < 0.01, (worst_speed, worst_gap)
 
@@ -75,7 +80,7 @@ def test_first_observation_matches_the_store_columns(highd_store: Path) -> None:
         row = _recorded(highd_store, np.array([e]))[0].row(0, named=True)
         for name in ("x", "y", "speed", "acceleration", "lateral_velocity", "lane"):
             assert obs[C[name]] == pytest.approx(row[name], abs=1e-9), name
-        if row["has_front"]:
+        if row["has_front"] and row["gap_front"] <= highd_replay.SENSING_RANGE:
             assert obs[C["gap_front"]] == pytest.approx(row["gap_front"], rel=0.005, abs=0.03)
             assert obs[C["front_speed"]] == pytest.approx(row["front_speed"], abs=0.02)
             assert obs[C["time_headway"]] == pytest.approx(row["time_headway"], abs=0.02)
@@ -109,8 +114,7 @@ def test_batched_lanes_agree_exactly_with_scalar_envs(highd_store: Path) -> None
 
 
 def test_disabled_lanes_stay_frozen_after_the_end(highd_store: Path) -> None:
-    venv = make_highd_batched(2, store=highd_store, seed=1, autoreset_mode="Disabled",
-                              max_steps=5)
+    venv = make_highd_batched(2, store=highd_store, seed=1, autoreset_mode="Disabled", max_steps=5)
     venv.reset()
     for _ in range(5):
         obs, _, _, trunc, _ = venv.step(np.zeros((2, 1)))
@@ -139,6 +143,72 @@ def test_speeding_ends_in_collisions_or_at_the_section_end(highd_store: Path) ->
     collided = last[:, C["collision"]] == 1
     assert np.all(collided | (last[:, C["x"]] >= x_end))
     assert collided[followed].mean() > 0.5  # most egos that start behind a car run into it
+
+
+def test_a_crash_forfeits_the_progress_not_made(highd_store: Path) -> None:
+    egos = make_highd_batched(1, store=highd_store).core.tr.ego_episode  # type: ignore[attr-defined]
+    venv = make_highd_batched(egos.size, store=highd_store, autoreset_mode="Disabled")
+    obs, _ = venv.reset(options={"episode": egos.tolist()})
+    tr = venv.core.tr  # type: ignore[attr-defined]
+    x0, x_end = obs[:, C["x"]].copy(), tr.x_end[tr.ego_group]
+    crashed = np.zeros(egos.size, dtype=bool)
+    alive = np.ones(egos.size, dtype=bool)
+    forfeits: list[float] = []
+    for _ in range(1000):
+        before = obs[:, C["x"]].copy()
+        obs, rew, term, trunc, _ = venv.step(np.full((egos.size, 1), 5.0))
+        now = alive & term & (obs[:, C["collision"]] == 1)
+        span = x_end - x0
+        progress = (obs[:, C["x"]] - before) / span
+        remaining = (x_end - obs[:, C["x"]]) / span
+        np.testing.assert_allclose(rew[now], progress[now] - remaining[now], rtol=1e-12)
+        ok = alive & ~now & ~trunc
+        np.testing.assert_allclose(rew[ok], progress[ok], rtol=1e-12, atol=1e-15)
+        forfeits += remaining[now].tolist()
+        crashed |= now
+        alive &= ~(term | trunc)
+        if not alive.any():
+            break
+    assert crashed.sum() >= 3 and min(forfeits) > 0.0
+
+
+def test_observations_lie_in_the_bounded_observation_space(highd_store: Path) -> None:
+    venv = make_highd_batched(8, store=highd_store, seed=3)
+    env = make_highd(store=highd_store, seed=3)
+    space = venv.single_observation_space
+    assert np.all(np.isfinite(space.low)) and np.all(np.isfinite(space.high))
+    assert env.observation_space == space
+    assert venv.observation_space.shape == (8, len(STATE_NAMES))
+    obs, _ = venv.reset()
+    rng = np.random.default_rng(1)
+    seen = [obs]
+    for _ in range(600):
+        obs, *_ = venv.step(rng.uniform(-6.0, 6.0, size=(8, 1)))  # beyond the clip on purpose
+        seen.append(obs)
+    every = np.concatenate(seen)
+    assert np.all(every >= space.low) and np.all(every <= space.high)
+
+
+def test_vehicles_beyond_the_sensing_range_read_as_none_ahead(highd_store: Path) -> None:
+    store = Store(highd_store)
+    steps = store.steps(columns=["episode", "step", "gap_front"])
+    far = steps.filter(pl.col("gap_front") > highd_replay.SENSING_RANGE).filter(pl.col("step") == 0)
+    near = steps.filter(pl.col("gap_front") <= highd_replay.SENSING_RANGE).filter(
+        pl.col("step") == 0
+    )
+    env = make_highd(store=highd_store)
+    usable = set(env.core.tr.ego_episode.tolist())  # type: ignore[attr-defined]
+    checked = 0
+    for frame, expect_front in ((far, False), (near, True)):
+        for e in [int(e) for e in frame["episode"] if int(e) in usable][:5]:
+            obs, _ = env.reset(options={"episode": e})
+            assert bool(obs[C["has_front"]]) == expect_front
+            assert obs[C["gap_front"]] <= highd_replay.SENSING_RANGE
+            if not expect_front:
+                assert obs[C["gap_front"]] == highd_replay.GAP_ABSENT
+                assert obs[C["time_headway"]] == highd_replay.THW_ABSENT
+            checked += 1
+    assert checked >= 2
 
 
 def test_braking_stops_without_reversing(highd_store: Path) -> None:
@@ -198,8 +268,9 @@ def test_gymnasium_make_and_spec(highd_store: Path) -> None:
     env = gym.make(ENV_ID, store=str(highd_store), recordings=[1], seed=4)
     obs, _ = env.reset()
     assert obs.shape == (len(STATE_NAMES),) and env.action_space.shape == (1,)
-    venv = gym.make_vec(ENV_ID, num_envs=2, vectorization_mode="vector_entry_point",
-                        store=str(highd_store))
+    venv = gym.make_vec(
+        ENV_ID, num_envs=2, vectorization_mode="vector_entry_point", store=str(highd_store)
+    )
     assert venv.reset(seed=0)[0].shape == (2, len(STATE_NAMES))
     spec = highd_spec(str(highd_store))
     assert spec.id == ENV_ID and spec.state_features == STATE_NAMES
