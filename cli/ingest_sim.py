@@ -34,6 +34,13 @@ def rollouts_cmd(
         int | None,
         typer.Option("--rl-epochs", min=1, help="PPO epochs for expert/unconstrained training."),
     ] = None,
+    store: Annotated[
+        Path | None,
+        typer.Option(
+            "--store",
+            help="Driving envs: the highD/exiD store the env replays (expert = the recording).",
+        ),
+    ] = None,
     solver: Annotated[
         str,
         typer.Option(
@@ -65,6 +72,7 @@ def rollouts_cmd(
         seed=seed,
         beta=beta,
         rl_epochs=rl_epochs,
+        store=str(store) if store is not None else None,
         solver=solver,
         temperature=temperature,
         step_penalty=step_penalty,

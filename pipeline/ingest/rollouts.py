@@ -23,9 +23,9 @@ the env spec), `reward`, and `cost` (the true per-step cost) where the env has o
 from __future__ import annotations
 
 import time
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import Any, cast
 
 import numpy as np
 import polars as pl
@@ -55,6 +55,8 @@ class RolloutsParams:
     """PPO epochs for `expert`/`unconstrained` training (default: the thesis's per env family)."""
     max_replacements: int = 2000
     """Give up (with an error) after this many worst-trajectory replacements."""
+    store: str | None = field(default=None, metadata={"input": True})
+    """Driving envs (HighDCarFollowing, ExiDLaneChange): the highD/exiD store the env replays."""
     solver: str = "auto"
     """auto | lp | soft | ppo: how the expert and unconstrained policies are computed (see the
     module doc); lp and soft need a tabular env."""
@@ -212,6 +214,39 @@ def _soft_act(
     return solution.act_fn(rng), settings
 
 
+def _driving(spec: Any, params: RolloutsParams, out: Path, force: bool) -> StoreInfo:
+    """Rollouts in an env built from a recorded store: the expert is the recording replayed.
+
+    The driving envs replay other vehicles from a highD/exiD store, so they need that store;
+    `pipeline.constraints.driving_data` drives its egos (replay, random, or the unconstrained
+    PPO nominal of chapter 6) and writes the store with the env's features.
+    """
+    from pipeline.constraints.driving_data import DrivingRolloutsParams, driving_rollouts
+
+    if params.store is None:
+        raise IclpipeError(
+            f"{spec.id} is built from a recorded store, and none was given",
+            "pass --store STORE (made by `iclpipe ingest highd` or `iclpipe ingest exid`)",
+        )
+    if params.policy not in POLICIES:
+        raise IclpipeError(
+            f"policy {params.policy!r} is not one of {', '.join(POLICIES)} for {spec.id}",
+            "use expert (the recorded drivers replayed), unconstrained or random",
+        )
+    policy = "replay" if params.policy == "expert" else params.policy
+    return cast(
+        StoreInfo,
+        driving_rollouts(
+            DrivingRolloutsParams(
+                params.store, spec.id, policy, params.episodes, params.seed,
+                params.rl_epochs or 60,
+            ),
+            out,
+            force=force,
+        ),
+    )
+
+
 def _collect(spec: Any, act: Any, count: int, seed: int) -> Any:
     from pipeline.envs.registry import make_batched
     from pipeline.rl.buffers import collect_episodes
@@ -308,6 +343,13 @@ def ingest_rollouts(params: RolloutsParams, out: Path, *, force: bool = False) -
             f"{out} already exists", "pass --force to replace it, or choose another --out"
         )
     spec = get_spec(resolve_env_id(params.env))
+    if spec.family in ("highd", "exid"):
+        return _driving(spec, params, out, force)
+    if params.store is not None:
+        raise IclpipeError(
+            f"--store is for the driving envs, and {spec.id} is not one",
+            "leave --store out for simulated envs",
+        )
     rng = np.random.default_rng(params.seed)
     torch.manual_seed(params.seed)
     inputs: list[Path] = []

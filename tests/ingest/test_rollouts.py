@@ -250,3 +250,25 @@ def test_existing_store_is_kept_without_force(
     )
     assert "already exists" in capsys.readouterr().err
     assert json.loads((out / "info.json").read_text()) == before
+
+
+def test_driving_env_rollouts_need_and_use_the_recorded_store(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    raw, store = tmp_path / "raw", tmp_path / "highd"
+    assert run(["synth", "highd", "--out", str(raw), "--recordings", "1", "--vehicles", "12"]) == 0
+    assert run(["ingest", "highd", str(raw), "--out", str(store)]) == 0
+    out = tmp_path / "replay"
+    args = ["ingest", "rollouts", "--env", "HighDCarFollowing", "--episodes", "2"]
+    assert run([*args, "--policy", "expert", "--store", str(store), "--out", str(out)]) == 0
+    from pipeline.store import Store
+
+    replayed = Store(out)
+    assert replayed.info.episodes == 2 and "gap_front" in replayed.steps().columns
+    capsys.readouterr()
+    missing = tmp_path / "missing"
+    assert run([*args, "--policy", "random", "--out", str(missing)]) == 1
+    assert "none was given" in capsys.readouterr().err and not missing.exists()
+    grid = tmp_path / "grid"
+    assert run(["ingest", "rollouts", "--env", "GridworldA", "--store", str(store), "--out", str(grid)]) == 1
+    assert "--store is for the driving envs" in capsys.readouterr().err and not grid.exists()
