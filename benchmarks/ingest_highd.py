@@ -4,7 +4,7 @@ Prints the wall time of `ingest highd --jobs 1` as a ratio to a bare `polars.rea
 same three files per recording (goal <= 2.0), and the ingest's peak RSS against the largest
 recording's CSV size (goal < 3x), both as the process's total peak RSS and as the part above
 the RSS right after the imports (interpreter, numpy, polars, pyarrow: about 95 MiB, itself 2.4x
-a 39.5 MiB recording). Each measurement runs in a fresh Python process so peak RSS belongs to
+a 39.5 MiB recording; the RSS each import adds is printed too). Each measurement runs in a fresh Python process so peak RSS belongs to
 that work alone; times exclude interpreter start-up and imports, and each is the best of
 `--repeat` interleaved runs with a warm page cache. The load average is printed before and
 after: on a machine busier than its cores, times (not RSS) are noisy; run it under `nice`.
@@ -25,6 +25,7 @@ import sys
 import tempfile
 import time
 from pathlib import Path
+from typing import Any
 
 ROOT = Path(__file__).resolve().parent.parent
 
@@ -41,7 +42,25 @@ def _peak_mib() -> float:
     return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
 
 
+# What the ingest process imports, in order, with the RSS each step adds (the part of the
+# total peak RSS that no ingest change can remove: numpy, pyarrow and polars alone are ~80 MiB).
+IMPORTS = (
+    "numpy",
+    "pyarrow",
+    "pyarrow.parquet",
+    "polars",
+    "pipeline.store",
+    "pipeline.ingest.highd",
+)
+
+
 def child(mode: str, data: Path, out: Path) -> None:
+    import importlib
+
+    imports = {"python": _rss_mib()}
+    for name in IMPORTS:
+        importlib.import_module(name)
+        imports[name] = _rss_mib()
     import polars as pl
 
     from pipeline.ingest.highd import HighDIngestParams, ingest_highd
@@ -59,14 +78,27 @@ def child(mode: str, data: Path, out: Path) -> None:
         ingest_highd(HighDIngestParams(str(data), jobs=1), out, force=True)
     wall = time.perf_counter() - t0
     cpu = time.process_time() - c0
-    print(json.dumps({"wall": wall, "cpu": cpu, "rss_after_imports_mib": base, "peak_rss_mib": _peak_mib()}))
+    print(
+        json.dumps(
+            {
+                "wall": wall,
+                "cpu": cpu,
+                "rss_after_imports_mib": base,
+                "peak_rss_mib": _peak_mib(),
+                "imports_mib": imports,
+            }
+        )
+    )
 
 
-def _run_child(mode: str, data: Path, out: Path) -> dict[str, float]:
+def _run_child(mode: str, data: Path, out: Path) -> dict[str, Any]:
     env = dict(os.environ, PYTHONPATH=str(ROOT))
     res = subprocess.run(
         [sys.executable, __file__, "--child", mode, "--data", str(data), "--out", str(out)],
-        capture_output=True, text=True, env=env, check=True,
+        capture_output=True,
+        text=True,
+        env=env,
+        check=True,
     )
     return json.loads(res.stdout.strip().splitlines()[-1])
 
@@ -76,8 +108,12 @@ def _walls(runs: list[dict[str, float]]) -> str:
 
 
 def main() -> None:
-    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("--cache", type=Path, default=Path(tempfile.gettempdir()) / "iclpipe-bench-highd")
+    ap = argparse.ArgumentParser(
+        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
+    )
+    ap.add_argument(
+        "--cache", type=Path, default=Path(tempfile.gettempdir()) / "iclpipe-bench-highd"
+    )
     ap.add_argument("--recordings", type=int, default=10)
     ap.add_argument("--vehicles", type=int, default=950)
     ap.add_argument("--repeat", type=int, default=2)
@@ -95,14 +131,21 @@ def main() -> None:
     data = args.cache / f"r{args.recordings}-v{args.vehicles}"
     if not data.exists():
         t0 = time.perf_counter()
-        synth_highd(HighDSynthParams(recordings=args.recordings, vehicles=args.vehicles, seed=0), data)
-        print(f"generated {args.recordings} recordings in {time.perf_counter() - t0:.1f} s "
-              f"({(time.perf_counter() - t0) / args.recordings:.1f} s each) into {data}")
+        synth_highd(
+            HighDSynthParams(recordings=args.recordings, vehicles=args.vehicles, seed=0), data
+        )
+        print(
+            f"generated {args.recordings} recordings in {time.perf_counter() - t0:.1f} s "
+            f"({(time.perf_counter() - t0) / args.recordings:.1f} s each) into {data}"
+        )
     sizes = {}
     rows = 0
     for p in sorted(data.glob("*_tracks.csv")):
         stem = p.name.split("_")[0]
-        sizes[stem] = sum((data / f"{stem}_{n}.csv").stat().st_size for n in ("tracks", "tracksMeta", "recordingMeta"))
+        sizes[stem] = sum(
+            (data / f"{stem}_{n}.csv").stat().st_size
+            for n in ("tracks", "tracksMeta", "recordingMeta")
+        )
         with open(p, "rb") as f:
             rows += sum(1 for _ in f) - 1
     largest = max(sizes.values()) / 2**20
@@ -125,25 +168,52 @@ def main() -> None:
     def met(ok: bool) -> str:
         return "goal met" if ok else "goal NOT met"
 
-    print(f"machine: {os.cpu_count()} CPUs, load average {load_before:.1f} before, {load_after:.1f} after"
-          f"{'  (busier than its CPUs: times are noisy)' if max(load_before, load_after) > (os.cpu_count() or 1) else ''}")
-    print(f"recordings {len(sizes)}, rows {rows:,} ({rows / len(sizes):,.0f} per recording), "
-          f"largest recording CSVs {largest:.1f} MiB")
-    print(f"polars.read_csv of the 3 files per recording: {read['wall']:.2f} s (best of {args.repeat}; "
-          f"all: {_walls(reads)})")
-    print(f"ingest highd --jobs 1:                        {ingest['wall']:.2f} s (best of {args.repeat}; "
-          f"all: {_walls(ingests)})")
-    print(f"ratio ingest / read_csv:                      {ratio:.2f}  (goal <= 2.0: {met(ratio <= 2.0)})")
+    print(
+        f"machine: {os.cpu_count()} CPUs, load average {load_before:.1f} before, {load_after:.1f} after"
+        f"{'  (busier than its CPUs: times are noisy)' if max(load_before, load_after) > (os.cpu_count() or 1) else ''}"
+    )
+    print(
+        f"recordings {len(sizes)}, rows {rows:,} ({rows / len(sizes):,.0f} per recording), "
+        f"largest recording CSVs {largest:.1f} MiB"
+    )
+    print(
+        f"polars.read_csv of the 3 files per recording: {read['wall']:.2f} s (best of {args.repeat}; "
+        f"all: {_walls(reads)})"
+    )
+    print(
+        f"ingest highd --jobs 1:                        {ingest['wall']:.2f} s (best of {args.repeat}; "
+        f"all: {_walls(ingests)})"
+    )
+    print(
+        f"ratio ingest / read_csv:                      {ratio:.2f}  (goal <= 2.0: {met(ratio <= 2.0)})"
+    )
     # CPU seconds (all threads) depend less on other processes than wall time does.
-    print(f"  CPU time, same runs: read_csv {read['cpu']:.2f} s, ingest {ingest['cpu']:.2f} s, "
-          f"ratio {ingest['cpu'] / read['cpu']:.2f}")
-    print(f"peak RSS of the ingest process, total:        {total:.0f} MiB = "
-          f"{total / largest:.2f}x the largest recording (goal < 3x: {met(total < 3 * largest)})")
-    print(f"  above the RSS after imports:                {work_rss:.0f} MiB = {work_rss / largest:.2f}x "
-          f"({met(work_rss < 3 * largest)} for this measure; imports alone "
-          f"{ingest['rss_after_imports_mib']:.0f} MiB)")
-    print(f"peak RSS of the read_csv process:             {read['peak_rss_mib']:.0f} MiB total, "
-          f"{read_work:.0f} MiB above its imports")
+    print(
+        f"  CPU time, same runs: read_csv {read['cpu']:.2f} s, ingest {ingest['cpu']:.2f} s, "
+        f"ratio {ingest['cpu'] / read['cpu']:.2f}"
+    )
+    print(
+        f"peak RSS of the ingest process, total:        {total:.0f} MiB = "
+        f"{total / largest:.2f}x the largest recording (goal < 3x: {met(total < 3 * largest)})"
+    )
+    print(
+        f"  above the RSS after imports:                {work_rss:.0f} MiB = {work_rss / largest:.2f}x "
+        f"({met(work_rss < 3 * largest)} for this measure; imports alone "
+        f"{ingest['rss_after_imports_mib']:.0f} MiB)"
+    )
+    steps = list(ingest["imports_mib"].items())
+    print(
+        "  of which imports: "
+        + ", ".join(
+            f"{name} {rss:.1f}" if k == 0 else f"+{name} {rss - steps[k - 1][1]:.1f}"
+            for k, (name, rss) in enumerate(steps)
+        )
+        + " MiB"
+    )
+    print(
+        f"peak RSS of the read_csv process:             {read['peak_rss_mib']:.0f} MiB total, "
+        f"{read_work:.0f} MiB above its imports"
+    )
 
 
 if __name__ == "__main__":

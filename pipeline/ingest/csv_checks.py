@@ -6,19 +6,22 @@ then checks the result (nulls, NaN/inf); only when something is wrong does a slo
 re-read the file to find the first bad line and column. Line numbers count the header as line
 1, so data row `i` (0-based) is on line `i + 2`.
 
-`iter_csv_strict` does the same for a big file in chunks of whole lines, so memory is bounded by
-a chunk rather than the file; it can hash the bytes it reads, so the provenance hash costs no
-second read of the file.
+`CsvChunks` (and `iter_csv_strict` on top of it) does the same for a big file in chunks of whole
+lines, so memory is bounded by a chunk rather than the file; it can hash the bytes it reads, so
+the provenance hash costs no second read of the file, and it can read the last rows of a chunk
+again at the start of the next one (a caller that needs whole groups of rows hands back the
+group a chunk cut through, instead of joining frames).
 """
 
 from __future__ import annotations
 
+import math
+import os
 from collections.abc import Iterator, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Literal
 
-import numpy as np
 import polars as pl
 
 from pipeline.errors import IclpipeError
@@ -56,7 +59,9 @@ def _read_header(path: Path) -> list[str]:
     with open(path, "rb") as f:
         head = f.read(_TAIL_BYTES)
     if not head.strip():
-        raise _fail(path, "line 1: the file is empty (no header line)", "re-export or re-copy the file")
+        raise _fail(
+            path, "line 1: the file is empty (no header line)", "re-export or re-copy the file"
+        )
     first = head.split(b"\n", 1)[0].rstrip(b"\r")
     if first.startswith(b"\xef\xbb\xbf"):
         first = first[3:]
@@ -121,7 +126,9 @@ def _check_last_line(path: Path, n_cols: int) -> None:
         )
 
 
-def _field_count_error(path: Path, n_cols: int, data: bytes | None = None, row0: int = 0) -> IclpipeError | None:
+def _field_count_error(
+    path: Path, n_cols: int, data: bytes | None = None, row0: int = 0
+) -> IclpipeError | None:
     """The first line whose number of fields differs from the header's, in the file or in `data`.
 
     `data` is a chunk of whole lines whose first line is data row `row0`; unlike the whole file
@@ -165,7 +172,9 @@ def _diagnose(
         if data is None:
             raw = pl.read_csv(path, infer_schema=False, has_header=True, glob=False)
         else:
-            raw = pl.read_csv(data, schema=dict.fromkeys((c.name for c in cols), pl.String), has_header=False)
+            raw = pl.read_csv(
+                data, schema=dict.fromkeys((c.name for c in cols), pl.String), has_header=False
+            )
     except pl.exceptions.PolarsError:
         found = _field_count_error(path, len(cols), data, row0)
         if found is not None:
@@ -205,13 +214,17 @@ def _require_file(path: str | Path) -> Path:
     return path
 
 
-def _value_error(df: pl.DataFrame, cols: Sequence[Column], path: Path, row0: int = 0) -> IclpipeError | None:
+def _value_error(
+    df: pl.DataFrame, cols: Sequence[Column], path: Path, row0: int = 0
+) -> IclpipeError | None:
     """The first empty cell (by line), else the first non-finite float (by column), if any.
 
-    Null counts are kept with the columns and finiteness is one numpy pass per float column,
-    so a good frame costs little; only a failing column is searched for its first bad row.
+    Null counts are kept with the columns, and a float column is finite when its sum is (NaN
+    and inf propagate through a sum; the sum is one pass over the parsed chunks, where numpy
+    would first copy them into one array), so a good frame costs little; only a failing column
+    is searched for its first bad row.
     """
-    nulls = df.null_count().row(0, named=True)
+    nulls = {c.name: df[c.name].null_count() for c in cols}
     first: tuple[int, int, str] | None = None
     for k, c in enumerate(cols):
         if nulls[c.name] and not c.nullable:
@@ -229,17 +242,16 @@ def _value_error(df: pl.DataFrame, cols: Sequence[Column], path: Path, row0: int
         if c.kind != "float":
             continue
         col = df[c.name]
-        if nulls[c.name]:
-            finite = bool(col.is_finite().fill_null(True).all())
-        else:
-            finite = bool(np.isfinite(col.to_numpy()).all())
-        if not finite:
-            row = int((~col.is_finite()).fill_null(False).arg_true()[0])
-            return _fail(
-                path,
-                f"line {line_of(row0 + row)}, column {k + 1} ({c.name}): {col[row]} is not finite",
-                "NaN and infinite values are not valid here; fix the cell",
-            )
+        total = col.sum()
+        # A finite sum proves every value finite; a sum that overflowed is checked value by value.
+        if math.isfinite(total) or bool(col.is_finite().fill_null(True).all()):
+            continue
+        row = int((~col.is_finite()).fill_null(False).arg_true()[0])
+        return _fail(
+            path,
+            f"line {line_of(row0 + row)}, column {k + 1} ({c.name}): {col[row]} is not finite",
+            "NaN and infinite values are not valid here; fix the cell",
+        )
     return None
 
 
@@ -259,39 +271,162 @@ def read_csv_strict(path: str | Path, cols: Sequence[Column]) -> pl.DataFrame:
     return df
 
 
+class CsvChunks:
+    """`read_csv_strict` in chunks of whole lines, read in file order by `next_chunk`.
+
+    Every check of `read_csv_strict` holds, with the same line and column in its message; a bad
+    cell is found when its chunk is read, so chunks before it have been handed out already (a
+    caller that must not act on part of a bad file collects the chunks first). `hasher`
+    (e.g. hashlib.sha256()) is fed every byte of the file once, in order, header included.
+
+    A chunk is one read of exactly its lines (`os.pread` from the line end found past
+    chunk_bytes): no joining of a carried tail and no readline, so each chunk costs one
+    buffer, not three. Fresh buffers of this size are page-faulted in by the kernel on every
+    chunk, which measured more CPU time than copying them.
+    """
+
+    _PROBE = 1 << 16
+    """Bytes read at a time when looking for a line end."""
+
+    def __init__(
+        self,
+        path: str | Path,
+        cols: Sequence[Column],
+        *,
+        chunk_bytes: int = CHUNK_BYTES,
+        hasher: Any = None,
+    ) -> None:
+        self.path = _require_file(path)
+        check_header(self.path, cols)
+        _check_last_line(self.path, len(cols))
+        self.cols = list(cols)
+        self.chunk_bytes = max(1, chunk_bytes)
+        self.hasher = hasher
+        self._schema = {c.name: _POLARS[c.kind] for c in cols}
+        self._fd: int | None = os.open(self.path, os.O_RDONLY)
+        self._size = os.fstat(self._fd).st_size
+        header_end = self._line_end(0)
+        if hasher is not None:
+            hasher.update(os.pread(self._fd, header_end, 0))
+        self._hashed = header_end
+        """File offset up to which the hasher has been fed."""
+        self._start = header_end
+        """File offset of the next chunk's first line."""
+        self._end = header_end
+        """File offset just past the chunk last returned (past its last line end)."""
+        self._data = b""
+        self._rows = 0
+        self.row0 = 0
+        """Data row (0-based) of the first row of the chunk last returned."""
+        self.at_end = header_end >= self._size
+        """Whether the chunk last returned reaches the end of the file."""
+
+    def hand_back(self, rows: int) -> None:
+        """Read the last `rows` rows of the chunk last returned again, at the start of the next one.
+
+        Re-read rows are parsed again with the next chunk rather than joined to it as frames: a
+        caller keeping back an incomplete group of rows costs a re-parse of those few lines, not
+        a copy of every column of the chunk. The chunk's bytes are let go here.
+        """
+        if not 0 <= rows <= self._rows:
+            raise ValueError(f"hand_back({rows}) of a chunk of {self._rows} rows")
+        self._start = self._end - self._tail_bytes(rows)
+        self._data = b""
+        self.row0 += self._rows - rows
+        self._rows = 0
+
+    def next_chunk(self) -> pl.DataFrame | None:
+        """The next chunk (after any rows handed back), or None at the end of the file."""
+        if self._rows:
+            self.hand_back(0)
+        if self._fd is None or self._start >= self._size:
+            self.close()
+            return None
+        # chunk_bytes more than the last chunk, up to the end of the line there (handed-back
+        # rows come on top, so a track longer than a chunk still grows it by chunk_bytes).
+        end = self._line_end(self._end + self.chunk_bytes - 1)
+        data = os.pread(self._fd, end - self._start, self._start)
+        if len(data) != end - self._start:
+            raise _fail(
+                self.path,
+                "the file changed while it was read",
+                "read it again when nothing writes to it",
+            )
+        if self.hasher is not None and end > self._hashed:
+            # A view of the new bytes: a hasher that works in the background keeps the chunk
+            # alive (it is alive for the parse anyway) rather than a copy of it.
+            self.hasher.update(memoryview(data)[self._hashed - self._start :])
+            self._hashed = end
+        self._end = end
+        self.at_end = end >= self._size
+        try:
+            df = pl.read_csv(data, schema=self._schema, has_header=False)
+        except pl.exceptions.PolarsError as e:
+            raise _diagnose(
+                self.path, self.cols, str(e).split("\n", 1)[0], data, self.row0
+            ) from None
+        err = _value_error(df, self.cols, self.path, self.row0)
+        if err is not None:
+            raise err
+        # Rows map to lines one to one (messages, re-reading) unless a quoted field holds a line
+        # break; only then are the lines counted (a search for '"' is several times cheaper).
+        if b'"' in data:
+            lines = data.count(b"\n") + (0 if data.endswith(b"\n") else 1)
+            if df.height != lines:
+                found = _field_count_error(self.path, len(self.cols), data, self.row0)
+                if found is not None:
+                    raise found
+                raise _fail(
+                    self.path,
+                    f"lines {line_of(self.row0)}-{line_of(self.row0) + lines - 1} hold {df.height} rows "
+                    f"in {lines} lines (a quoted field with a line break?)",
+                    "every line of the file must be one row; remove the quotes and line breaks inside cells",
+                )
+        self._data, self._rows = data, df.height
+        return df
+
+    def _line_end(self, pos: int) -> int:
+        """File offset just past the first line end at or after `pos` (the file size if none)."""
+        assert self._fd is not None
+        while pos < self._size:
+            probe = os.pread(self._fd, self._PROBE, pos)
+            i = probe.find(b"\n")
+            if i >= 0:
+                return pos + i + 1
+            if not probe:
+                break
+            pos += len(probe)
+        return self._size
+
+    def _tail_bytes(self, rows: int) -> int:
+        """Length in bytes of the last `rows` lines of the chunk last returned."""
+        if rows == 0:
+            return 0
+        data = self._data
+        if rows == self._rows:
+            return len(data)
+        # Lines end with \n (the file's last one may not); step back over `rows` line ends.
+        pos = len(data) - 1 if data.endswith(b"\n") else len(data)
+        for _ in range(rows):
+            pos = data.rfind(b"\n", 0, pos)
+        return len(data) - (pos + 1)
+
+    def close(self) -> None:
+        if self._fd is not None:
+            os.close(self._fd)
+            self._fd = None
+
+
 def iter_csv_strict(
     path: str | Path, cols: Sequence[Column], *, chunk_bytes: int = CHUNK_BYTES, hasher: Any = None
 ) -> Iterator[tuple[int, pl.DataFrame]]:
-    """`read_csv_strict` in chunks of whole lines: yields (first data row, frame) in file order.
-
-    Every check of `read_csv_strict` holds, with the same line and column in its message; a bad
-    cell is found when its chunk is read, so chunks before it have been yielded already (a
-    caller that must not act on part of a bad file collects the chunks first). `hasher`
-    (e.g. hashlib.sha256()) is fed every byte of the file in order, header included.
-    """
-    path = _require_file(path)
-    check_header(path, cols)
-    _check_last_line(path, len(cols))
-    schema = {c.name: _POLARS[c.kind] for c in cols}
-    row0 = 0
-    with open(path, "rb") as f:
-        header = f.readline()
-        if hasher is not None:
-            hasher.update(header)
-        while data := f.read(chunk_bytes):
-            if not data.endswith(b"\n"):
-                data += f.readline()
-            if hasher is not None:
-                hasher.update(data)
-            try:
-                df = pl.read_csv(data, schema=schema, has_header=False)
-            except pl.exceptions.PolarsError as e:
-                raise _diagnose(path, cols, str(e).split("\n", 1)[0], data, row0) from None
-            err = _value_error(df, cols, path, row0)
-            if err is not None:
-                raise err
-            yield row0, df
-            row0 += df.height
+    """`CsvChunks` as an iterator of (first data row, frame) in file order."""
+    chunks = CsvChunks(path, cols, chunk_bytes=chunk_bytes, hasher=hasher)
+    try:
+        while (df := chunks.next_chunk()) is not None:
+            yield chunks.row0, df
+    finally:
+        chunks.close()
 
 
 def float_lists(df: pl.DataFrame, name: str, path: Path, column_no: int) -> pl.Series:

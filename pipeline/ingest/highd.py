@@ -13,16 +13,16 @@ Transforms (each is checked row by row against the CSV in tests/ingest/test_high
   numFrames - 1 steps, its last step is `truncated` (the vehicle left the recorded section).
 
 With `--jobs 1` each recording's tracks.csv streams through in chunks of whole tracks
-(`pipeline.ingest.highd_tracks`), checked and converted while it is read and handed to the store
-writer in batches of about BATCH_ROWS steps, with the reading running a batch ahead of the
-writing (`recordings.prefetch`). This needs tracks.csv grouped by track in increasing id order,
-as the official files are; a file that is not is reported (line and column) rather than sorted.
+(`pipeline.ingest.highd_tracks`) in three overlapping stages (`_stream_recordings`): reading,
+parsing and checking; converting into batches of about BATCH_ROWS steps; writing the store. The
+provenance hash of tracks.csv runs on a thread of its own. This needs tracks.csv grouped by track
+in increasing id order, as the official files are; a file that is not is reported (line and
+column) rather than sorted.
 """
 
 from __future__ import annotations
 
-import hashlib
-from collections.abc import Generator, Iterator
+from collections.abc import Generator, Iterable, Iterator
 from dataclasses import asdict, dataclass, field
 from functools import partial
 from pathlib import Path
@@ -33,22 +33,24 @@ import polars as pl
 
 from pipeline.errors import IclpipeError
 from pipeline.ingest.csv_checks import (
-    CHUNK_BYTES,
+    CsvChunks,
     columns,
     error_at,
     float_lists,
-    iter_csv_strict,
     read_csv_strict,
 )
 from pipeline.ingest.highd_tracks import (
+    Runs,
     TrackChecker,
     TrackTable,
     check_meta,
+    convert_inputs,
     convert_tracks,
     track_table,
     whole_tracks,
 )
 from pipeline.ingest.recordings import (
+    BackgroundHash,
     Failed,
     RecordingFiles,
     discover,
@@ -64,29 +66,59 @@ from pipeline.ingest.synthetic_highd import (
 from pipeline.provenance import file_records
 from pipeline.store import EpisodeColumn, Feature, StoreBatch, StoreInfo, write_store
 
-_INT_TRACK_COLS = ["frame", "id", "precedingId", "followingId", "leftPrecedingId", "leftAlongsideId", "leftFollowingId", "rightPrecedingId", "rightAlongsideId", "rightFollowingId", "laneId"]
+_INT_TRACK_COLS = [
+    "frame",
+    "id",
+    "precedingId",
+    "followingId",
+    "leftPrecedingId",
+    "leftAlongsideId",
+    "leftFollowingId",
+    "rightPrecedingId",
+    "rightAlongsideId",
+    "rightFollowingId",
+    "laneId",
+]
 TRACKS = columns(",".join(TRACKS_COLUMNS), dict.fromkeys(_INT_TRACK_COLS, "int"))
 TRACKS_META = columns(
     ",".join(TRACKS_META_COLUMNS),
     {
-        "id": "int", "initialFrame": "int", "finalFrame": "int", "numFrames": "int",
-        "class": "str", "drivingDirection": "int", "numLaneChanges": "int",
+        "id": "int",
+        "initialFrame": "int",
+        "finalFrame": "int",
+        "numFrames": "int",
+        "class": "str",
+        "drivingDirection": "int",
+        "numLaneChanges": "int",
     },
 )
 RECORDING_META = columns(
     ",".join(RECORDING_META_COLUMNS),
     {
-        "id": "int", "locationId": "int", "month": "str", "weekDay": "str", "startTime": "str",
-        "numVehicles": "int", "numCars": "int", "numTrucks": "int",
-        "upperLaneMarkings": "str", "lowerLaneMarkings": "str",
+        "id": "int",
+        "locationId": "int",
+        "month": "str",
+        "weekDay": "str",
+        "startTime": "str",
+        "numVehicles": "int",
+        "numCars": "int",
+        "numTrucks": "int",
+        "upperLaneMarkings": "str",
+        "lowerLaneMarkings": "str",
     },
 )
 CLASSES = ("car", "truck")
-BATCH_ROWS = 24 * 1024
-"""Steps per store batch when streaming (also the Parquet row-group size). Measured on 10
-real-size recordings: peak RSS above the imports grows about 0.8 MiB per 1k rows of batch (the
-batch, its Arrow copy and the Parquet writer's buffers), while the writer's per-batch work
-(checks, episode rows) costs less than 10% of the ingest's CPU time from this size up."""
+CHUNK_BYTES = 2 << 20
+"""Bytes of tracks.csv parsed at a time (about 18k rows; see benchmarks/ingest_highd.py).
+Every chunk pays polars' fixed cost per read_csv call (about half a millisecond) and the
+conversion's per-call costs, so larger chunks take less CPU time; but peak RSS grows by about
+10 MiB per MiB of chunk (chunks being parsed, converted and written at once, and the allocators'
+per-thread arenas): measured on 10 real-size recordings, 190, 203 and 212 MiB for 2, 3 and 4 MiB
+chunks, against 197-199 MiB for the earlier ingest with 1 MiB chunks."""
+BATCH_ROWS = 16 * 1024
+"""Steps per store batch when streaming (also the Parquet row-group size): a batch is written
+once this many steps are pending, so with CHUNK_BYTES of about 18k rows each chunk is one batch
+and no batch waits for a second chunk (two chunks per batch measured 9 MiB more peak RSS)."""
 
 
 @dataclass(frozen=True)
@@ -117,33 +149,128 @@ class HighDIngestParams:
             raise IclpipeError(f"min_duration={self.min_duration}", "use a duration >= 0 s")
 
 
-def _feature(name: str, role: str, dtype: str, unit: str, desc: str, nullable: bool = False) -> Feature:
+def _feature(
+    name: str, role: str, dtype: str, unit: str, desc: str, nullable: bool = False
+) -> Feature:
     return Feature(name, role, dtype, unit, desc, nullable)  # type: ignore[arg-type]
 
 
 FEATURES = [
-    _feature("x", "state", "float64", "m", "bounding-box centre along the road, increasing in the driving direction"),
-    _feature("y", "state", "float64", "m", "bounding-box centre across the road, positive to the driver's left"),
+    _feature(
+        "x",
+        "state",
+        "float64",
+        "m",
+        "bounding-box centre along the road, increasing in the driving direction",
+    ),
+    _feature(
+        "y",
+        "state",
+        "float64",
+        "m",
+        "bounding-box centre across the road, positive to the driver's left",
+    ),
     _feature("speed", "state", "float64", "m/s", "speed, hypot(xVelocity, yVelocity)"),
-    _feature("acceleration", "state", "float64", "m/s^2", "signed longitudinal acceleration (xAcceleration in the driving direction)"),
-    _feature("lateral_velocity", "state", "float64", "m/s", "velocity across the road, positive to the driver's left"),
-    _feature("lane", "state", "int64", "", "lane index from the outer (right) lane, 0-based, from laneId and the lane markings"),
-    _feature("gap_front", "state", "float64", "m", "bumper-to-bumper gap to the preceding vehicle (dhw); null when there is none", True),
-    _feature("has_front", "state", "bool", "", "a preceding vehicle exists in the lane (precedingId != 0)"),
-    _feature("front_speed", "state", "float64", "m/s", "preceding vehicle's velocity in the driving direction; null when there is none", True),
-    _feature("relative_speed", "state", "float64", "m/s", "front_speed minus own velocity in the driving direction (negative = closing in); null when no preceding vehicle", True),
-    _feature("time_headway", "state", "float64", "s", "time headway thw; null when no preceding vehicle or not positive", True),
-    _feature("time_to_collision", "state", "float64", "s", "time to collision ttc; null when no preceding vehicle or invalid (not positive)", True),
-    _feature("action_acceleration", "action", "float64", "m/s^2", "next frame's signed longitudinal acceleration"),
-    _feature("action_lateral_velocity", "action", "float64", "m/s", "next frame's lateral velocity (positive to the left)"),
-    _feature("lane_id", "context", "int64", "", "highD laneId as in the file (1-based over both carriageways)"),
+    _feature(
+        "acceleration",
+        "state",
+        "float64",
+        "m/s^2",
+        "signed longitudinal acceleration (xAcceleration in the driving direction)",
+    ),
+    _feature(
+        "lateral_velocity",
+        "state",
+        "float64",
+        "m/s",
+        "velocity across the road, positive to the driver's left",
+    ),
+    _feature(
+        "lane",
+        "state",
+        "int64",
+        "",
+        "lane index from the outer (right) lane, 0-based, from laneId and the lane markings",
+    ),
+    _feature(
+        "gap_front",
+        "state",
+        "float64",
+        "m",
+        "bumper-to-bumper gap to the preceding vehicle (dhw); null when there is none",
+        True,
+    ),
+    _feature(
+        "has_front",
+        "state",
+        "bool",
+        "",
+        "a preceding vehicle exists in the lane (precedingId != 0)",
+    ),
+    _feature(
+        "front_speed",
+        "state",
+        "float64",
+        "m/s",
+        "preceding vehicle's velocity in the driving direction; null when there is none",
+        True,
+    ),
+    _feature(
+        "relative_speed",
+        "state",
+        "float64",
+        "m/s",
+        "front_speed minus own velocity in the driving direction (negative = closing in); null when no preceding vehicle",
+        True,
+    ),
+    _feature(
+        "time_headway",
+        "state",
+        "float64",
+        "s",
+        "time headway thw; null when no preceding vehicle or not positive",
+        True,
+    ),
+    _feature(
+        "time_to_collision",
+        "state",
+        "float64",
+        "s",
+        "time to collision ttc; null when no preceding vehicle or invalid (not positive)",
+        True,
+    ),
+    _feature(
+        "action_acceleration",
+        "action",
+        "float64",
+        "m/s^2",
+        "next frame's signed longitudinal acceleration",
+    ),
+    _feature(
+        "action_lateral_velocity",
+        "action",
+        "float64",
+        "m/s",
+        "next frame's lateral velocity (positive to the left)",
+    ),
+    _feature(
+        "lane_id",
+        "context",
+        "int64",
+        "",
+        "highD laneId as in the file (1-based over both carriageways)",
+    ),
     _feature("frame", "context", "int64", "", "highD frame number (1-based, 25 Hz)"),
 ]
 EPISODE_COLUMNS = [
     EpisodeColumn("recording_id", "int64", "highD recording id"),
     EpisodeColumn("track_id", "int64", "highD track id within the recording"),
     EpisodeColumn("class", "string", "vehicle class: car or truck"),
-    EpisodeColumn("driving_direction", "int64", "highD drivingDirection: 1 upper lanes (towards -x), 2 lower lanes (towards +x)"),
+    EpisodeColumn(
+        "driving_direction",
+        "int64",
+        "highD drivingDirection: 1 upper lanes (towards -x), 2 lower lanes (towards +x)",
+    ),
     EpisodeColumn("vehicle_length", "float64", "vehicle length in m (tracksMeta 'width')"),
     EpisodeColumn("vehicle_width", "float64", "vehicle width in m (tracksMeta 'height')"),
 ]
@@ -163,10 +290,14 @@ def parse_recording_meta(path: Path) -> dict[str, Any]:
         k = RECORDING_META_COLUMNS.index(name) + 1
         values = float_lists(df, name, path, k)[0]
         if values is None or len(values) < 2:
-            raise error_at(path, 0, k, name, f"{row[name]!r} needs at least two markings", "fix the cell")
+            raise error_at(
+                path, 0, k, name, f"{row[name]!r} needs at least two markings", "fix the cell"
+            )
         marks[name] = [float(v) for v in values]
     if row["frameRate"] <= 0:
-        raise error_at(path, 0, 2, "frameRate", f"{row['frameRate']} is not positive", "fix the cell")
+        raise error_at(
+            path, 0, 2, "frameRate", f"{row['frameRate']} is not positive", "fix the cell"
+        )
     return {
         "id": int(row["id"]),
         "frame_rate": float(row["frameRate"]),
@@ -187,8 +318,12 @@ def parse_recording_meta(path: Path) -> dict[str, Any]:
 
 
 def check_tracks(
-    tracks: pl.DataFrame, meta: pl.DataFrame, tracks_path: Path, meta_path: Path,
-    id_col: str, frame_col: str,
+    tracks: pl.DataFrame,
+    meta: pl.DataFrame,
+    tracks_path: Path,
+    meta_path: Path,
+    id_col: str,
+    frame_col: str,
 ) -> pl.DataFrame:
     """Consistency of a whole tracks frame with tracksMeta; returns tracks grouped by id (file order kept).
 
@@ -197,7 +332,10 @@ def check_tracks(
     as the meta says.
     """
     if tracks.height == 0:
-        raise IclpipeError(f"{tracks_path}: the recording is empty (no data rows)", "copy the file again or leave the recording out with --recordings")
+        raise IclpipeError(
+            f"{tracks_path}: the recording is empty (no data rows)",
+            "copy the file again or leave the recording out with --recordings",
+        )
     check_meta(meta, meta_path, id_col)
     meta_cols = meta.columns
     mid = meta[id_col]
@@ -206,7 +344,10 @@ def check_tracks(
     if unknown.len():
         r = int(unknown[0])
         raise error_at(
-            tracks_path, r, cols.index(id_col) + 1, id_col,
+            tracks_path,
+            r,
+            cols.index(id_col) + 1,
+            id_col,
             f"track {tracks[id_col][r]} is not in {meta_path.name}",
             "the tracks and tracksMeta files must come from the same recording",
         )
@@ -225,7 +366,10 @@ def check_tracks(
     if jump.size:
         r = int(rows[jump[0] + 1])
         raise error_at(
-            tracks_path, r, cols.index(frame_col) + 1, frame_col,
+            tracks_path,
+            r,
+            cols.index(frame_col) + 1,
+            frame_col,
             f"frame {frames[jump[0] + 1]} of track {ids[jump[0] + 1]} does not follow frame {frames[jump[0]]}",
             "frames within a track must be consecutive; the file is damaged or was edited",
         )
@@ -233,11 +377,17 @@ def check_tracks(
     counts = np.diff(np.append(starts, ids.size))
     got = pl.DataFrame({id_col: ids[starts], "_n": counts, "_first": frames[starts]})
     joined = meta.with_row_index("_mrow").join(got, on=id_col, how="left")
-    wrong = joined.filter((pl.col("_n").fill_null(0) != pl.col("numFrames")) | (pl.col("_first") != pl.col("initialFrame")))
+    wrong = joined.filter(
+        (pl.col("_n").fill_null(0) != pl.col("numFrames"))
+        | (pl.col("_first") != pl.col("initialFrame"))
+    )
     if wrong.height:
         w = wrong.row(0, named=True)
         raise error_at(
-            meta_path, int(w["_mrow"]), meta_cols.index("numFrames") + 1, "numFrames",
+            meta_path,
+            int(w["_mrow"]),
+            meta_cols.index("numFrames") + 1,
+            "numFrames",
             f"track {w[id_col]} has numFrames {w['numFrames']} from frame {w['initialFrame']}, "
             f"but {tracks_path.name} holds {w['_n'] or 0} rows from frame {w['_first']}",
             "the tracks and tracksMeta files must come from the same recording",
@@ -253,26 +403,138 @@ class Converted:
     inputs: list[dict[str, Any]]
 
 
-def _read_meta(files: RecordingFiles, params: HighDIngestParams, episode_offset: int) -> tuple[dict[str, Any], TrackTable]:
+def _read_meta(
+    files: RecordingFiles, params: HighDIngestParams, episode_offset: int
+) -> tuple[dict[str, Any], TrackTable]:
     files.require()
     rec = parse_recording_meta(files.recording_meta)
     meta = read_csv_strict(files.tracks_meta, TRACKS_META)
     bad_cls = (~meta["class"].str.to_lowercase().is_in(list(CLASSES))).arg_true()
     if bad_cls.len():
         r = int(bad_cls[0])
-        raise error_at(files.tracks_meta, r, TRACKS_META_COLUMNS.index("class") + 1, "class", f"{meta['class'][r]!r} is not Car or Truck", "fix the cell")
+        raise error_at(
+            files.tracks_meta,
+            r,
+            TRACKS_META_COLUMNS.index("class") + 1,
+            "class",
+            f"{meta['class'][r]!r} is not Car or Truck",
+            "fix the cell",
+        )
     bad_dir = (~meta["drivingDirection"].is_in([1, 2])).arg_true()
     if bad_dir.len():
         r = int(bad_dir[0])
-        raise error_at(files.tracks_meta, r, TRACKS_META_COLUMNS.index("drivingDirection") + 1, "drivingDirection", f"{meta['drivingDirection'][r]} is not 1 or 2", "fix the cell")
+        raise error_at(
+            files.tracks_meta,
+            r,
+            TRACKS_META_COLUMNS.index("drivingDirection") + 1,
+            "drivingDirection",
+            f"{meta['drivingDirection'][r]} is not 1 or 2",
+            "fix the cell",
+        )
     check_meta(meta, files.tracks_meta, "id")
-    table = track_table(meta, files.recording, params.classes, params.min_duration, rec["frame_rate"], episode_offset)
+    table = track_table(
+        meta,
+        files.recording,
+        params.classes,
+        params.min_duration,
+        rec["frame_rate"],
+        episode_offset,
+    )
     return rec, table
 
 
+@dataclass(frozen=True)
+class _Parsed:
+    """A checked chunk of whole tracks of one recording, ready to be converted."""
+
+    df: pl.DataFrame
+    runs: Runs
+    table: TrackTable
+    fps: float
+    n_up: int
+    n_low: int
+
+
+@dataclass(frozen=True)
+class _Done:
+    """The end of one recording's chunks: its episode rows and input file records."""
+
+    episodes: pl.DataFrame
+    records: list[dict[str, Any]]
+
+
+def _parse_recording(
+    files: RecordingFiles, params: HighDIngestParams, episode_offset: int, chunk_bytes: int
+) -> Iterator[_Parsed | _Done]:
+    """The recording's tracks.csv as checked chunks of whole tracks, then its `_Done`."""
+    rec, table = _read_meta(files, params, episode_offset)
+    n_up = len(rec["upper_lane_markings"]) - 1
+    n_low = len(rec["lower_lane_markings"]) - 1
+    # The provenance hash of tracks.csv is taken from the bytes as they are parsed (no second
+    # read), on a thread of its own beside the parsing.
+    hasher = BackgroundHash("sha256")
+    try:
+        chunks = CsvChunks(files.tracks, TRACKS, chunk_bytes=chunk_bytes, hasher=hasher)
+        checker = TrackChecker(table, files.tracks, files.tracks_meta)
+        for df, runs in whole_tracks(chunks, checker):
+            # Checked whole: what waits for the converter is only what it reads, and no reference
+            # is held across the yield (the converter decides how long a chunk lives).
+            out = [_Parsed(convert_inputs(df), runs, table, rec["frame_rate"], n_up, n_low)]
+            del df
+            yield out.pop()
+        records = file_records([files.recording_meta, files.tracks_meta])
+        records.append(
+            {
+                "path": str(files.tracks),
+                "size": files.tracks.stat().st_size,
+                "sha256": hasher.hexdigest(),
+            }
+        )
+    finally:
+        hasher.close()
+    yield _Done(table.episodes, records)
+
+
+def _convert(items: Iterable[_Parsed | _Done], batch_rows: int) -> Iterator[StoreBatch | _Done]:
+    """Store batches of about `batch_rows` steps (0: one per chunk) from parsed chunks.
+
+    A recording's last batch comes before its `_Done`, which is passed on; batches never mix
+    recordings (their episode rows come from the recording's TrackTable).
+    """
+    pending: list[pl.DataFrame] = []
+    n_pending = 0
+    table: TrackTable | None = None
+    for item in items:
+        if isinstance(item, _Done):
+            if pending and table is not None:
+                batch, pending, n_pending = _batch(pending, table), [], 0
+                yield batch
+                del batch
+            yield item
+            continue
+        table = item.table
+        steps = convert_tracks(item.df, item.runs, table, item.fps, item.n_up, item.n_low)
+        # The parsed chunk is not needed past its conversion: free it before waiting on the writer.
+        del item
+        if steps.height == 0:
+            continue
+        pending.append(steps)
+        n_pending += steps.height
+        del steps
+        if n_pending >= batch_rows:
+            # Drop our references before yielding, so the batch is freed as soon as it is written.
+            batch, pending, n_pending = _batch(pending, table), [], 0
+            yield batch
+            del batch
+
+
 def iter_recording(
-    files: RecordingFiles, params: HighDIngestParams, *, episode_offset: int = 0,
-    batch_rows: int | None = None, chunk_bytes: int | None = None,
+    files: RecordingFiles,
+    params: HighDIngestParams,
+    *,
+    episode_offset: int = 0,
+    batch_rows: int | None = None,
+    chunk_bytes: int | None = None,
 ) -> Generator[StoreBatch, None, tuple[pl.DataFrame, list[dict[str, Any]]]]:
     """Stream one recording: store batches of about `batch_rows` steps, episodes from `episode_offset`.
 
@@ -280,38 +542,15 @@ def iter_recording(
     chunk is read, after earlier batches were yielded: fine for a store that is written whole or
     not at all; `convert_recording` collects a recording first where that is not enough.
     `batch_rows` defaults to BATCH_ROWS (0 yields each chunk's steps as they come) and
-    `chunk_bytes` to csv_checks.CHUNK_BYTES.
+    `chunk_bytes` to CHUNK_BYTES.
     """
     batch_rows = BATCH_ROWS if batch_rows is None else batch_rows
     chunk_bytes = CHUNK_BYTES if chunk_bytes is None else chunk_bytes
-    rec, table = _read_meta(files, params, episode_offset)
-    fps = rec["frame_rate"]
-    n_up = len(rec["upper_lane_markings"]) - 1
-    n_low = len(rec["lower_lane_markings"]) - 1
-    # The provenance hash of tracks.csv is taken from the bytes as they are parsed: no second read.
-    hasher = hashlib.sha256()
-    chunks = iter_csv_strict(files.tracks, TRACKS, chunk_bytes=chunk_bytes, hasher=hasher)
-    checker = TrackChecker(table, files.tracks, files.tracks_meta)
-    pending: list[pl.DataFrame] = []
-    n_pending = 0
-    for df, runs in whole_tracks(chunks, checker):
-        steps = convert_tracks(df, runs, table, fps, n_up, n_low)
-        if steps.height == 0:
-            continue
-        pending.append(steps)
-        n_pending += steps.height
-        if n_pending >= batch_rows:
-            # Drop our references before yielding, so the batch is freed as soon as it is written.
-            batch, pending, n_pending = _batch(pending, table), [], 0
-            yield batch
-            del batch
-    if pending:
-        batch, pending = _batch(pending, table), []
-        yield batch
-        del batch
-    records = file_records([files.recording_meta, files.tracks_meta])
-    records.append({"path": str(files.tracks), "size": files.tracks.stat().st_size, "sha256": hasher.hexdigest()})
-    return table.episodes, records
+    for out in _convert(_parse_recording(files, params, episode_offset, chunk_bytes), batch_rows):
+        if isinstance(out, _Done):
+            return out.episodes, out.records
+        yield out
+    raise AssertionError("a recording's chunks end with its _Done")
 
 
 def _batch(parts: list[pl.DataFrame], table: TrackTable) -> StoreBatch:
@@ -371,12 +610,30 @@ def ingest_recordings(
 def _stream_recordings(
     files: list[RecordingFiles], params: HighDIngestParams, inputs: list[dict[str, Any]]
 ) -> Iterator[StoreBatch]:
-    """Every recording streamed in order, in this process (`--jobs 1` without `--skip-bad`)."""
-    offset = 0
-    for rec in files:
-        episodes, records = yield from iter_recording(rec, params, episode_offset=offset)
-        inputs.extend(records)
-        offset += episodes.height
+    """Every recording streamed in order, in this process (`--jobs 1` without `--skip-bad`).
+
+    Three stages, each a chunk ahead of the next (`prefetch`): a thread reads, parses and
+    checks the chunks, a second converts them into batches, and this thread hands the batches
+    to the store writer. Parsing and Parquet encoding release the GIL, so the stages overlap;
+    on two busy cores this measured about 15% less wall time than two stages (parse, then
+    convert and write in one thread), at the same peak RSS.
+    """
+    chunk_bytes, batch_rows = CHUNK_BYTES, BATCH_ROWS
+
+    def parsed() -> Iterator[_Parsed | _Done]:
+        offset = 0
+        for rec in files:
+            for item in _parse_recording(rec, params, offset, chunk_bytes):
+                if isinstance(item, _Done):
+                    offset += item.episodes.height
+                yield item
+                del item
+
+    for out in prefetch(_convert(prefetch(parsed()), batch_rows)):
+        if isinstance(out, _Done):
+            inputs.extend(out.records)
+        else:
+            yield out
 
 
 def ingest_highd(params: HighDIngestParams, out: Path, *, force: bool = False) -> StoreInfo:
@@ -399,12 +656,23 @@ def ingest_highd(params: HighDIngestParams, out: Path, *, force: bool = False) -
     }
     batches: Iterator[StoreBatch]
     if params.jobs == 1 and not params.skip_bad:
-        batches = prefetch(_stream_recordings(files, params, inputs))
+        batches = _stream_recordings(files, params, inputs)
     else:
         batches = ingest_recordings(
-            files, partial(convert_recording, params=params), params.jobs, params.skip_bad, inputs, skipped
+            files,
+            partial(convert_recording, params=params),
+            params.jobs,
+            params.skip_bad,
+            inputs,
+            skipped,
         )
     return write_store(
-        out, batches, features=FEATURES, provenance=provenance, has_reward=False, has_cost=False,
-        episode_columns=EPISODE_COLUMNS, force=force,
+        out,
+        batches,
+        features=FEATURES,
+        provenance=provenance,
+        has_reward=False,
+        has_cost=False,
+        episode_columns=EPISODE_COLUMNS,
+        force=force,
     )

@@ -24,7 +24,7 @@ import numpy as np
 import polars as pl
 
 from pipeline.errors import IclpipeError
-from pipeline.ingest.csv_checks import error_at
+from pipeline.ingest.csv_checks import CsvChunks, error_at
 from pipeline.ingest.synthetic_highd import TRACKS_COLUMNS, TRACKS_META_COLUMNS
 
 _SAME_RECORDING = "the tracks and tracksMeta files must come from the same recording"
@@ -33,20 +33,34 @@ _SAME_RECORDING = "the tracks and tracksMeta files must come from the same recor
 def check_meta(meta: pl.DataFrame, meta_path: Path, id_col: str) -> None:
     """tracksMeta on its own: not empty, one row per id, numFrames = finalFrame - initialFrame + 1."""
     if meta.height == 0:
-        raise IclpipeError(f"{meta_path}: the recording is empty (no tracks)", "copy the file again or leave the recording out with --recordings")
+        raise IclpipeError(
+            f"{meta_path}: the recording is empty (no tracks)",
+            "copy the file again or leave the recording out with --recordings",
+        )
     meta_cols = meta.columns
     mid = meta[id_col]
     dup = mid.is_duplicated().arg_true()
     if dup.len():
         r = int(dup[0])
-        raise error_at(meta_path, r, meta_cols.index(id_col) + 1, id_col, f"track {mid[r]} appears twice", "give each track one row")
+        raise error_at(
+            meta_path,
+            r,
+            meta_cols.index(id_col) + 1,
+            id_col,
+            f"track {mid[r]} appears twice",
+            "give each track one row",
+        )
     nf, fi, ff = meta["numFrames"], meta["initialFrame"], meta["finalFrame"]
     bad = (nf != ff - fi + 1).arg_true()
     if bad.len():
         r = int(bad[0])
         raise error_at(
-            meta_path, r, meta_cols.index("numFrames") + 1, "numFrames",
-            f"{nf[r]} but finalFrame - initialFrame + 1 = {ff[r] - fi[r] + 1}", "fix the row",
+            meta_path,
+            r,
+            meta_cols.index("numFrames") + 1,
+            "numFrames",
+            f"{nf[r]} but finalFrame - initialFrame + 1 = {ff[r] - fi[r] + 1}",
+            "fix the row",
         )
 
 
@@ -69,7 +83,11 @@ class TrackTable:
 
 
 def track_table(
-    meta: pl.DataFrame, recording: int, classes: Sequence[str], min_duration: float, fps: float,
+    meta: pl.DataFrame,
+    recording: int,
+    classes: Sequence[str],
+    min_duration: float,
+    fps: float,
     episode_offset: int,
 ) -> TrackTable:
     """Per-track arrays from a checked tracksMeta; kept tracks get episodes from `episode_offset`."""
@@ -141,14 +159,21 @@ class TrackChecker:
         if unknown.any():
             r = int(starts[np.argmax(unknown)])
             raise error_at(
-                self.tracks_path, row0 + r, self._id_col, "id",
-                f"track {ids[r]} is not in {self.meta_path.name}", _SAME_RECORDING,
+                self.tracks_path,
+                row0 + r,
+                self._id_col,
+                "id",
+                f"track {ids[r]} is not in {self.meta_path.name}",
+                _SAME_RECORDING,
             )
         back = run_ids[1:] <= run_ids[:-1]
         if back.any():
             k = int(np.argmax(back)) + 1
             raise error_at(
-                self.tracks_path, row0 + int(starts[k]), self._id_col, "id",
+                self.tracks_path,
+                row0 + int(starts[k]),
+                self._id_col,
+                "id",
                 f"track {run_ids[k]} follows track {run_ids[k - 1]}: rows are not grouped by track in increasing id order",
                 "sort the rows by id, then frame, as in the official files",
             )
@@ -156,7 +181,10 @@ class TrackChecker:
         if jump.size:
             r = int(jump[0]) + 1
             raise error_at(
-                self.tracks_path, row0 + r, self._frame_col, "frame",
+                self.tracks_path,
+                row0 + r,
+                self._frame_col,
+                "frame",
                 f"frame {frames[r]} of track {ids[r]} does not follow frame {frames[r - 1]}",
                 "frames within a track must be consecutive; the file is damaged or was edited",
             )
@@ -169,7 +197,10 @@ class TrackChecker:
             j = int(np.argmax(wrong))
             p = int(pos[j])
             raise error_at(
-                self.meta_path, int(t.meta_row[p]), self._nf_col, "numFrames",
+                self.meta_path,
+                int(t.meta_row[p]),
+                self._nf_col,
+                "numFrames",
                 f"track {t.ids[p]} has numFrames {t.num[p]} from frame {t.initial[p]}, "
                 f"but {self.tracks_path.name} holds {counts[j]} rows from frame {frames[starts[j]]}",
                 _SAME_RECORDING,
@@ -180,99 +211,153 @@ class TrackChecker:
     def finish(self, n_rows: int) -> None:
         """After the last chunk: the file had rows, and every tracksMeta track had some."""
         if n_rows == 0:
-            raise IclpipeError(f"{self.tracks_path}: the recording is empty (no data rows)", "copy the file again or leave the recording out with --recordings")
+            raise IclpipeError(
+                f"{self.tracks_path}: the recording is empty (no data rows)",
+                "copy the file again or leave the recording out with --recordings",
+            )
         if not self.seen.all():
             t = self.table
             missing = np.flatnonzero(~self.seen)
             p = int(missing[np.argmin(t.meta_row[missing])])
             raise error_at(
-                self.meta_path, int(t.meta_row[p]), self._nf_col, "numFrames",
+                self.meta_path,
+                int(t.meta_row[p]),
+                self._nf_col,
+                "numFrames",
                 f"track {t.ids[p]} has numFrames {t.num[p]} from frame {t.initial[p]}, "
                 f"but {self.tracks_path.name} holds no rows of it",
                 _SAME_RECORDING,
             )
 
 
-def whole_tracks(
-    chunks: Iterator[tuple[int, pl.DataFrame]], checker: TrackChecker
-) -> Iterator[tuple[pl.DataFrame, Runs]]:
-    """Checked chunks of whole tracks from the chunks of tracks.csv (the last track carried)."""
-    carry: pl.DataFrame | None = None
-    carry_row0 = 0
+def whole_tracks(chunks: CsvChunks, checker: TrackChecker) -> Iterator[tuple[pl.DataFrame, Runs]]:
+    """Checked chunks of whole tracks from the chunks of tracks.csv.
+
+    The track a chunk cuts through is handed back to `chunks`, which parses its lines again at
+    the start of the next chunk: a few hundred lines re-parsed instead of every column of the
+    chunk copied into a joined frame.
+    """
     n_rows = 0
-    for row0, df in chunks:
-        n_rows += df.height
-        if df.height == 0:
-            continue
-        if carry is not None:
-            df = pl.concat([carry, df], rechunk=True)
-            row0 = carry_row0
-        runs = checker.runs(df, row0, last=False)
-        if runs.cut:
-            yield df.head(runs.cut), runs
-        carry, carry_row0 = df.slice(runs.cut), row0 + runs.cut
-    if carry is not None and carry.height:
-        yield carry, checker.runs(carry, carry_row0, last=True)
+    try:
+        while True:
+            df = chunks.next_chunk()
+            if df is None:
+                break
+            runs = checker.runs(df, chunks.row0, last=chunks.at_end)
+            chunks.hand_back(df.height - runs.cut)
+            n_rows += runs.cut
+            # Hold no reference across the yield: the caller decides how long the chunk lives.
+            out = [(df if runs.cut == df.height else df.head(runs.cut), runs)] if runs.cut else []
+            del df
+            if out:
+                yield out.pop()
+    finally:
+        chunks.close()
     checker.finish(n_rows)
 
 
-def convert_tracks(df: pl.DataFrame, runs: Runs, table: TrackTable, fps: float, n_up: int, n_low: int) -> pl.DataFrame:
+CONVERT_INPUTS = (
+    "frame",
+    "x",
+    "y",
+    "width",
+    "height",
+    "xVelocity",
+    "yVelocity",
+    "xAcceleration",
+    "dhw",
+    "thw",
+    "ttc",
+    "precedingXVelocity",
+    "precedingId",
+    "laneId",
+)
+"""The tracks.csv columns `convert_tracks` reads; the others are checked while parsing only."""
+
+
+def convert_inputs(df: pl.DataFrame) -> pl.DataFrame:
+    """`df` without the columns the conversion does not read (their memory goes at once)."""
+    return pl.DataFrame([df.get_column(name) for name in CONVERT_INPUTS])
+
+
+_NULL = pl.Series("null", [None], dtype=pl.Float64)
+"""One null, broadcast by `zip_with` to "null where the condition is false"."""
+
+
+def convert_tracks(
+    df: pl.DataFrame, runs: Runs, table: TrackTable, fps: float, n_up: int, n_low: int
+) -> pl.DataFrame:
     """Store steps of the whole tracks in `df` (see `pipeline.ingest.highd` for the transforms).
 
-    In numpy: a chunk is a few thousand rows, where one pass of array operations costs a fifth
-    of the equivalent polars expressions (which dispatch to a thread pool per expression). The
-    operations and their order are those of the transforms, so the values are the same bits.
+    `df` holds at least the CONVERT_INPUTS columns of the tracks' rows, in file order.
+
+    A track's last frame has no next action and is dropped, so its new last step is truncated;
+    tracks left out (class, duration, < 2 frames) are dropped whole. The kept rows are picked
+    from the inputs first; every kept row's next row (its action) is the same track's next
+    frame. Per-track values (episode, sign, first frame) are repeated over the kept rows of
+    their track, which relies on what `TrackChecker` checked: a track's rows are its numFrames
+    consecutive frames from initialFrame.
+
+    The arithmetic is eager polars Series kernels: no query planning per chunk (a DataFrame
+    select costs a few hundred microseconds before any work), measured a fifth less CPU time
+    than the same steps in numpy. The operations and their order are those of the transforms,
+    so the values are the same bits whatever the chunking (tests compare them).
     """
-    at = np.repeat(runs.pos, runs.counts)
-    frames = df["frame"].to_numpy()
-    final = table.final[at]
-    # A track's last frame has no next action and is dropped; the new last step is truncated.
-    # Every kept row's next row is then the same track's next frame.
-    keep = np.flatnonzero((table.episode[at] >= 0) & (frames != final))
-    nxt = keep + 1
-    sign = table.sign[at]
-    s = sign[keep]
+    n = df.height
+    pos, counts = runs.pos, runs.counts
+    episode_t = table.episode[pos]
+    kept_t = episode_t >= 0
+    kept_counts = np.where(kept_t, counts - 1, 0)
+    ends = np.cumsum(counts)
+    keep_np = np.repeat(kept_t, counts)
+    keep_np[ends - 1] = False
+    after = np.zeros(n, dtype=bool)
+    after[1:] = keep_np[:-1]
+    keep = pl.Series(keep_np)
+    nxt = pl.Series(after)
+    m = int(kept_counts.sum())
 
-    def col(name: str) -> np.ndarray:
-        return df[name].to_numpy()
+    def kept(name: str) -> pl.Series:
+        return df[name].filter(keep)
 
-    def kept(name: str) -> np.ndarray:
-        return col(name)[keep]
+    def per_track(values: np.ndarray) -> pl.Series:
+        return pl.Series(np.repeat(values, kept_counts))
 
+    s = per_track(table.sign[pos])
+    neg = per_track(-table.sign[pos])
+    frame = kept("frame")
+    step = (frame - per_track(table.initial[pos])).alias("step")
     lane_id = kept("laneId")
     has_front = kept("precedingId") != 0
     dhw, thw, ttc = kept("dhw"), kept("thw"), kept("ttc")
     vx, vy = kept("xVelocity"), kept("yVelocity")
-    acceleration = sign * col("xAcceleration")
-    lateral_velocity = -sign * col("yVelocity")
     front_speed = s * kept("precedingXVelocity")
-    step = pl.Series("step", frames[keep] - table.initial[at][keep])
-    nan = np.nan
+    # The last kept row of each track is its truncated step (the dropped row came next).
+    truncated = np.zeros(m, dtype=bool)
+    truncated[np.cumsum(kept_counts)[kept_t] - 1] = True
     return pl.DataFrame(
         [
-            pl.Series("episode", table.episode[at][keep]),
+            pl.Series("episode", np.repeat(episode_t, kept_counts)),
             step,
-            # polars' division by a scalar (not numpy's): it multiplies by the reciprocal, and
-            # the store's t has always been computed so.
+            # polars' division by a scalar (not numpy's): the store's t has always been computed so.
             (step / fps).alias("t"),
-            pl.Series("x", s * (kept("x") + kept("width") / 2)),
-            pl.Series("y", -s * (kept("y") + kept("height") / 2)),
-            pl.Series("speed", np.sqrt(vx**2 + vy**2)),
-            pl.Series("acceleration", acceleration[keep]),
-            pl.Series("lateral_velocity", lateral_velocity[keep]),
-            pl.Series("lane", np.where(s < 0, lane_id - 2, n_up + 2 + n_low - lane_id)),
-            # Inputs are finite (checked while reading), so NaN here only marks "absent".
-            pl.Series("gap_front", np.where(has_front, dhw, nan), nan_to_null=True),
-            pl.Series("has_front", has_front),
-            pl.Series("front_speed", np.where(has_front, front_speed, nan), nan_to_null=True),
-            pl.Series("relative_speed", np.where(has_front, front_speed - s * vx, nan), nan_to_null=True),
-            pl.Series("time_headway", np.where(has_front & (thw > 0), thw, nan), nan_to_null=True),
-            pl.Series("time_to_collision", np.where(has_front & (ttc > 0), ttc, nan), nan_to_null=True),
-            pl.Series("action_acceleration", acceleration[nxt]),
-            pl.Series("action_lateral_velocity", lateral_velocity[nxt]),
-            pl.Series("lane_id", lane_id),
-            pl.Series("frame", frames[keep]),
-            pl.Series("terminated", np.zeros(keep.size, dtype=bool)),
-            pl.Series("truncated", frames[keep] == final[keep] - 1),
+            (s * (kept("x") + kept("width") / 2)).alias("x"),
+            (neg * (kept("y") + kept("height") / 2)).alias("y"),
+            pl.Series("speed", np.sqrt((vx * vx + vy * vy).to_numpy())),
+            (s * kept("xAcceleration")).alias("acceleration"),
+            (neg * vy).alias("lateral_velocity"),
+            (lane_id - 2).zip_with(s < 0, (n_up + 2 + n_low) - lane_id).alias("lane"),
+            dhw.zip_with(has_front, _NULL).alias("gap_front"),
+            has_front.alias("has_front"),
+            front_speed.zip_with(has_front, _NULL).alias("front_speed"),
+            (front_speed - s * vx).zip_with(has_front, _NULL).alias("relative_speed"),
+            thw.zip_with(has_front & (thw > 0), _NULL).alias("time_headway"),
+            ttc.zip_with(has_front & (ttc > 0), _NULL).alias("time_to_collision"),
+            (s * df["xAcceleration"].filter(nxt)).alias("action_acceleration"),
+            (neg * df["yVelocity"].filter(nxt)).alias("action_lateral_velocity"),
+            lane_id.alias("lane_id"),
+            frame,
+            pl.Series("terminated", np.zeros(m, dtype=bool)),
+            pl.Series("truncated", truncated),
         ]
     )

@@ -3,11 +3,13 @@
 Recordings are independent, so each one is read and converted by a worker; the main process
 writes them into the store in recording order. At most `jobs + 1` recordings are in flight, so
 memory stays at about one recording per worker however many recordings there are. `prefetch`
-overlaps a stream's reading with its writing inside one process.
+overlaps a stream's reading with its writing inside one process, and `BackgroundHash` a file's
+provenance hash with its parsing.
 """
 
 from __future__ import annotations
 
+import hashlib
 import multiprocessing as mp
 import queue
 import re
@@ -41,7 +43,9 @@ def parse_recording_spec(spec: str) -> tuple[int, ...]:
         lo = int(m.group(1))
         hi = int(m.group(2)) if m.group(2) else lo
         if hi < lo:
-            raise IclpipeError(f"--recordings {spec!r}: range {part!r} runs backwards", "write it low-high")
+            raise IclpipeError(
+                f"--recordings {spec!r}: range {part!r} runs backwards", "write it low-high"
+            )
         out.update(range(lo, hi + 1))
     if not out:
         raise IclpipeError(f"--recordings {spec!r} names no recording", "give at least one id")
@@ -118,7 +122,9 @@ def _guard(fn: Callable[[T], R], item: T) -> R | Failed:
         return Failed(e)
 
 
-def ordered_map(fn: Callable[[T], R], items: Iterable[T], jobs: int) -> Iterator[tuple[T, R | Failed]]:
+def ordered_map(
+    fn: Callable[[T], R], items: Iterable[T], jobs: int
+) -> Iterator[tuple[T, R | Failed]]:
     """Yield (item, fn(item) or Failed) in input order, running up to `jobs` items at once.
 
     `jobs == 1` runs in this process (no pickling, lowest memory). Otherwise a spawn-context
@@ -197,3 +203,45 @@ def prefetch(items: Iterator[T], depth: int = 1) -> Generator[T, None, None]:
     finally:
         stop.set()
         thread.join()
+
+
+class BackgroundHash:
+    """A hashlib hash fed on its own thread, so hashing a chunk overlaps with parsing it.
+
+    hashlib releases the GIL while it hashes, and sha256 of a recording's tracks.csv (about
+    30 ms at 1.2 GB/s) costs a seventh of parsing it; here it runs beside the parse. `update`
+    hands over the bytes (they stay alive until hashed; at most `depth` wait), `hexdigest`
+    waits for them. `close` ends the thread (also when the stream stops early).
+    """
+
+    def __init__(self, name: str = "sha256", depth: int = 2) -> None:
+        self._hash = hashlib.new(name)
+        self._q: queue.Queue[bytes | memoryview | None] = queue.Queue(maxsize=depth)
+        self._error: BaseException | None = None
+        self._thread = threading.Thread(target=self._run, name="iclpipe-hash", daemon=True)
+        self._thread.start()
+
+    def _run(self) -> None:
+        while (data := self._q.get()) is not None:
+            if self._error is None:
+                try:
+                    self._hash.update(data)
+                except BaseException as e:  # re-raised by hexdigest
+                    self._error = e
+            del data
+
+    def update(self, data: bytes | memoryview) -> None:
+        if not self._thread.is_alive():
+            raise RuntimeError("update() after close()")
+        self._q.put(data)
+
+    def close(self) -> None:
+        if self._thread.is_alive():
+            self._q.put(None)
+            self._thread.join()
+
+    def hexdigest(self) -> str:
+        self.close()
+        if self._error is not None:
+            raise self._error
+        return self._hash.hexdigest()

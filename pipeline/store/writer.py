@@ -9,6 +9,7 @@ previous store (or none) in place.
 
 from __future__ import annotations
 
+import math
 import os
 from collections.abc import Callable, Iterable, Mapping, Sequence
 from dataclasses import dataclass
@@ -40,6 +41,8 @@ ROW_GROUP_ROWS = 128 * 1024
 # A single huge frame is written in slices of this many rows, so memory stays bounded by the
 # caller's frame rather than doubling it inside Arrow.
 SLICE_ROWS = 1024 * 1024
+STATS_COLUMNS = ("episode", "step")
+"""Columns whose Parquet row groups carry min/max statistics (what readers filter on)."""
 
 
 @dataclass(frozen=True)
@@ -53,9 +56,13 @@ class StoreBatch:
 
 
 def _check_columns(df: pl.DataFrame, expected: list[str], where: str) -> None:
-    have = set(df.columns)
+    _check_names(df.columns, expected, where)
+
+
+def _check_names(names: list[str], expected: list[str], where: str) -> None:
+    have = set(names)
     missing = [c for c in expected if c not in have]
-    extra = [c for c in df.columns if c not in set(expected)]
+    extra = [c for c in names if c not in set(expected)]
     if missing or extra:
         parts = []
         if missing:
@@ -69,9 +76,15 @@ def _check_columns(df: pl.DataFrame, expected: list[str], where: str) -> None:
 
 
 def _cast(df: pl.DataFrame, dtypes: Mapping[str, str], where: str) -> pl.DataFrame:
-    exprs = []
     # `df.schema` builds a new Schema on every access: take it once, not once per column.
     schema = df.schema
+    if list(schema) == list(dtypes) and all(
+        schema[n] == POLARS_TYPES[dt] for n, dt in dtypes.items()
+    ):
+        # Already in order and of the declared dtypes (the ingests build them so): a select
+        # would only cost a pass of the expression engine per batch.
+        return df
+    exprs = []
     for name, dt in dtypes.items():
         target = POLARS_TYPES[dt]
         if schema[name] == target:
@@ -92,108 +105,154 @@ def _first_bad_row(df: pl.DataFrame, mask: np.ndarray) -> str:
     return f"episode {df['episode'][idx]}, step {df['step'][idx]}"
 
 
-def _check_batch(df: pl.DataFrame, info: StoreInfo, last_episode: int | None, where: str) -> None:
+@dataclass(frozen=True)
+class _Runs:
+    """Where each episode of a checked batch starts: what the episode rows are computed from."""
+
+    ids: np.ndarray
+    starts: np.ndarray
+    lengths: np.ndarray
+
+
+def _check_batch(df: pl.DataFrame, info: StoreInfo, last_episode: int | None, where: str) -> _Runs:
+    """Order, contiguity, nulls and finiteness of a batch; returns its episodes' runs.
+
+    In numpy on the batch's own buffers: the rows are already ordered by episode, so each
+    check is a pass over one column, without the expression engine's per-batch dispatch.
+    """
     if df.height == 0:
-        return
-    ep = df["episode"].to_numpy()
-    st = df["step"].to_numpy()
+        empty = np.empty(0, dtype=np.int64)
+        return _Runs(empty, empty, empty)
     if df["episode"].null_count() or df["step"].null_count():
         raise IclpipeError(
             f"{where}: episode or step is null", "give every row an episode and step"
         )
+    ep = df["episode"].to_numpy()
+    st = df["step"].to_numpy()
     if last_episode is not None and ep[0] <= last_episode:
         raise IclpipeError(
             f"{where}: episode {ep[0]} does not follow episode {last_episode} of the previous batch",
             "yield episodes in increasing id order, each episode whole in one batch",
         )
+    back = ep[1:] < ep[:-1]
+    if back.any():
+        raise IclpipeError(
+            f"{where}: rows are not ordered by episode (first at {_first_bad_row(df, np.concatenate([[False], back]))})",
+            "sort the rows by (episode, step)",
+        )
     new_episode = np.empty(len(ep), dtype=bool)
     new_episode[0] = True
     np.not_equal(ep[1:], ep[:-1], out=new_episode[1:])
-    if np.any(ep[1:] < ep[:-1]):
-        bad = np.concatenate([[False], ep[1:] < ep[:-1]])
-        raise IclpipeError(
-            f"{where}: rows are not ordered by episode (first at {_first_bad_row(df, bad)})",
-            "sort the rows by (episode, step)",
-        )
-    starts = np.flatnonzero(new_episode)
-    run_start = np.repeat(starts, np.diff(np.append(starts, len(ep))))
-    expected = np.arange(len(ep)) - run_start
-    bad = st != expected
-    if np.any(bad):
+    # Steps count 0, 1, ... within each episode: 0 where an episode starts, else one more than
+    # the row before. The first row failing this is the first row whose step differs from its
+    # index within the episode (every row before it is right).
+    bad = np.empty(len(st), dtype=bool)
+    bad[0] = st[0] != 0
+    np.not_equal(st[1:], st[:-1] + 1, out=bad[1:])
+    bad[new_episode] = st[new_episode] != 0
+    if bad.any():
         raise IclpipeError(
             f"{where}: steps are not contiguous from 0 within each episode "
             f"(first at {_first_bad_row(df, bad)}); each episode must be whole in one batch",
             "sort by (episode, step), number steps 0..length-1 and keep each episode in one batch",
         )
     nullable = info.nullable_columns()
-    checks = []
     for name, dt in info.step_dtypes().items():
-        if name not in nullable:
-            checks.append(pl.col(name).null_count().alias(f"null:{name}"))
-        if dt in FLOAT_DTYPES:
-            checks.append((~pl.col(name).is_finite()).sum().alias(f"nonfinite:{name}"))
-    counts = df.select(checks).row(0, named=True)
-    for key, n in counts.items():
-        if n:
-            kind, name = key.split(":", 1)
-            col = df[name]
-            mask = (
-                col.is_null().to_numpy()
-                if kind == "null"
-                else (~col.is_finite()).fill_null(False).to_numpy()
-            )
-            what = "null" if kind == "null" else "NaN or infinite"
-            raise IclpipeError(
-                f"{where}: column {name!r} has {n} {what} value(s) (first at {_first_bad_row(df, mask)})",
-                "declare the feature nullable (null = absent) or fix the values; NaN and inf are never stored",
-            )
+        col = df[name]
+        nulls = col.null_count()
+        if nulls and name not in nullable:
+            _bad_values(df, name, nulls, "null", where)
+        # NaN and inf propagate through a sum (nulls are skipped): a finite sum, one pass without
+        # copies, proves the column finite; only a sum that is not (or overflowed) is counted.
+        if dt in FLOAT_DTYPES and not math.isfinite(col.sum()):
+            nonfinite = int((~col.is_finite()).sum())
+            if nonfinite:
+                _bad_values(df, name, nonfinite, "nonfinite", where)
+    starts = np.flatnonzero(new_episode)
+    return _Runs(ep[starts], starts, np.diff(np.append(starts, len(ep))))
+
+
+def _bad_values(df: pl.DataFrame, name: str, n: int, kind: str, where: str) -> None:
+    col = df[name]
+    mask = (
+        col.is_null().to_numpy()
+        if kind == "null"
+        else (~col.is_finite()).fill_null(False).to_numpy()
+    )
+    what = "null" if kind == "null" else "NaN or infinite"
+    raise IclpipeError(
+        f"{where}: column {name!r} has {n} {what} value(s) (first at {_first_bad_row(df, mask)})",
+        "declare the feature nullable (null = absent) or fix the values; NaN and inf are never stored",
+    )
 
 
 def _episode_rows(
-    steps: pl.DataFrame, given: pl.DataFrame | None, info: StoreInfo, source_kind: str, where: str
+    steps: pl.DataFrame,
+    runs: _Runs,
+    given: pl.DataFrame | None,
+    info: StoreInfo,
+    source_kind: str,
+    where: str,
 ) -> pl.DataFrame:
-    agg = steps.group_by("episode", maintain_order=True).agg(
-        pl.len().cast(pl.Int64).alias("length"),
-        (pl.col("reward").sum() if info.has_reward else pl.lit(None, pl.Float64)).alias("return"),
-        (pl.col("cost").sum() if info.has_cost else pl.lit(None, pl.Float64)).alias("cost"),
-    )
+    """The batch's episodes.parquet rows: the caller's columns, lengths and sums from the steps.
+
+    Lengths come from the runs `_check_batch` found; only reward and cost sums, where the store
+    has them, take a polars group_by (its summation order is what stores have always held).
+    """
+    n = runs.ids.size
+    computed: dict[str, pl.Series] = {"length": pl.Series("length", runs.lengths, pl.Int64)}
+    sums = [c for c, has in (("reward", info.has_reward), ("cost", info.has_cost)) if has]
+    if sums:
+        agg = steps.group_by("episode", maintain_order=True).agg(pl.col(c).sum() for c in sums)
+        for c in sums:
+            name = "return" if c == "reward" else "cost"
+            computed[name] = agg[c].cast(pl.Float64).alias(name)
     if given is None:
-        given = agg.select("episode")
+        given = pl.DataFrame({"episode": runs.ids})
     if "episode" not in given.columns:
         raise IclpipeError(f"{where}: the episodes frame has no 'episode' column", "add it")
-    given = given.with_columns(pl.col("episode").cast(pl.Int64))
-    if given["episode"].to_list() != agg["episode"].to_list():
+    if given.schema["episode"] != pl.Int64:
+        given = given.with_columns(pl.col("episode").cast(pl.Int64))
+    given_ids = given["episode"].to_numpy()
+    if (
+        given.height != n
+        or given["episode"].null_count()
+        or not np.array_equal(given_ids, runs.ids)
+    ):
         raise IclpipeError(
             f"{where}: the episodes frame lists other episodes than the steps "
-            f"({given.height} rows vs {agg.height} episodes in the steps)",
+            f"({given.height} rows vs {n} episodes in the steps)",
             "give exactly one episode row per episode in the batch, in the same order",
         )
-    if "length" in given.columns and not given["length"].cast(pl.Int64).equals(agg["length"]):
+    if "length" in given.columns and not given["length"].cast(pl.Int64).equals(computed["length"]):
         raise IclpipeError(
             f"{where}: an episode's 'length' differs from its number of step rows",
             "drop the length column (it is computed) or fix it",
         )
-    defaults: dict[str, pl.Expr] = {
-        "length": pl.lit(None),
-        "source": pl.lit(source_kind),
-        "split": pl.lit("train"),
-        "return": pl.lit(None, pl.Float64),
-        "cost": pl.lit(None, pl.Float64),
-        "outcome": pl.lit(None, pl.String),
-    }
-    add = [expr.alias(name) for name, expr in defaults.items() if name not in given.columns]
-    merged = given.with_columns(add).drop("length")
+    have = set(given.columns)
+    cols = {name: given.get_column(name) for name in given.columns}
+    cols["length"] = computed["length"]
+    for name, value in (("source", source_kind), ("split", "train"), ("outcome", None)):
+        if name not in have:
+            cols[name] = _repeat(name, value, pl.String, n)
     for name in ("return", "cost"):
-        # Computed sums fill in where the caller did not know the value.
-        merged = merged.with_columns(pl.col(name).cast(pl.Float64))
-    merged = merged.join(agg, on="episode", how="left", suffix="_computed", maintain_order="left")
-    merged = merged.with_columns(
-        pl.coalesce("return", "return_computed").alias("return"),
-        pl.coalesce("cost", "cost_computed").alias("cost"),
-    ).drop("return_computed", "cost_computed")
+        own = cols[name].cast(pl.Float64) if name in have else None
+        sum_ = computed.get(name)
+        if own is None:
+            cols[name] = sum_ if sum_ is not None else _repeat(name, None, pl.Float64, n)
+        elif sum_ is not None:
+            # Computed sums fill in where the caller did not know the value.
+            cols[name] = pl.select(pl.coalesce(own, sum_)).to_series().alias(name)
+        else:
+            cols[name] = own
     dtypes = info.episode_dtypes()
-    _check_columns(merged, list(dtypes), f"{where} (episodes)")
-    return _cast(merged, dtypes, f"{where} (episodes)")
+    _check_names(list(cols), list(dtypes), f"{where} (episodes)")
+    # Built in the declared order from its columns: no frame operations per batch.
+    return _cast(pl.DataFrame([cols[name] for name in dtypes]), dtypes, f"{where} (episodes)")
+
+
+def _repeat(name: str, value: Any, dtype: pl.DataType | type[pl.DataType], n: int) -> pl.Series:
+    return pl.Series(name, [value], dtype=dtype).new_from_index(0, n)
 
 
 class _PartWriter:
@@ -215,8 +274,16 @@ class _PartWriter:
         # Dictionary encoding pays off for ids, flags and lanes but not for float features, which
         # are nearly all distinct: trying it per row group costs several times the whole write.
         dictionary = [f.name for f in self.schema if not pa.types.is_floating(f.type)]
+        # Row-group statistics serve the reader's episode filter (pushed down to the row groups);
+        # features span every row group alike, where min/max per column skip nothing, and
+        # computing them was a fifth of the write's CPU time on a highD ingest.
+        stats = [n for n in STATS_COLUMNS if n in self.schema.names]
         self._writer = pq.ParquetWriter(
-            self._file, self.schema, compression="snappy", use_dictionary=dictionary
+            self._file,
+            self.schema,
+            compression="snappy",
+            use_dictionary=dictionary,
+            write_statistics=stats,
         )
 
     def _close(self) -> None:
@@ -311,11 +378,11 @@ def write_store(
                 continue
             _check_columns(steps, info.step_columns(), where)
             steps = _cast(steps, info.step_dtypes(), where)
-            _check_batch(steps, info, last_episode, where)
+            runs = _check_batch(steps, info, last_episode, where)
             episode_frames.append(
-                _episode_rows(steps, batch.episodes, info, str(prov["source_kind"]), where)
+                _episode_rows(steps, runs, batch.episodes, info, str(prov["source_kind"]), where)
             )
-            schema = info.arrow_schema()
+            schema = parts.schema
             for offset in range(0, steps.height, SLICE_ROWS):
                 table = steps.slice(offset, SLICE_ROWS).to_arrow()
                 parts.write(table.cast(schema) if table.schema != schema else table)

@@ -1,6 +1,7 @@
 from __future__ import annotations
 
 import json
+import threading
 from pathlib import Path
 
 import numpy as np
@@ -30,16 +31,27 @@ def store(highd_dir: Path, tmp_path: Path) -> Store:
     return Store(tmp_path / "store")
 
 
-def test_every_row_matches_the_csv_after_the_documented_transforms(store: Store, highd_dir: Path) -> None:
-    steps = store.steps().join(store.episodes().select("episode", "recording_id", "track_id"), on="episode")
+def test_every_row_matches_the_csv_after_the_documented_transforms(
+    store: Store, highd_dir: Path
+) -> None:
+    steps = store.steps().join(
+        store.episodes().select("episode", "recording_id", "track_id"), on="episode"
+    )
     for rec in (1, 2):
         csv = pl.read_csv(highd_dir / f"{rec:02d}_tracks.csv")
         meta = pl.read_csv(highd_dir / f"{rec:02d}_tracksMeta.csv")
-        marks = pl.read_csv(highd_dir / f"{rec:02d}_recordingMeta.csv", infer_schema=False).row(0, named=True)
+        marks = pl.read_csv(highd_dir / f"{rec:02d}_recordingMeta.csv", infer_schema=False).row(
+            0, named=True
+        )
         n_up = len(marks["upperLaneMarkings"].split(";")) - 1
         n_low = len(marks["lowerLaneMarkings"].split(";")) - 1
         csv = csv.join(meta.select("id", "drivingDirection", "initialFrame", "finalFrame"), on="id")
-        nxt = csv.select("id", (pl.col("frame") - 1).alias("frame"), pl.col("xAcceleration").alias("ax1"), pl.col("yVelocity").alias("vy1"))
+        nxt = csv.select(
+            "id",
+            (pl.col("frame") - 1).alias("frame"),
+            pl.col("xAcceleration").alias("ax1"),
+            pl.col("yVelocity").alias("vy1"),
+        )
         csv = csv.join(nxt, on=["id", "frame"], how="left")
         ours = steps.filter(pl.col("recording_id") == rec).rename({"track_id": "id"})
         j = ours.join(csv, on=["id", "frame"], how="inner", suffix="_csv")
@@ -50,12 +62,22 @@ def test_every_row_matches_the_csv_after_the_documented_transforms(store: Store,
         yc = j["y_csv"].to_numpy() + j["height"].to_numpy() / 2
         np.testing.assert_allclose(j["x"].to_numpy(), sign * xc, atol=1e-9)
         np.testing.assert_allclose(j["y"].to_numpy(), -sign * yc, atol=1e-9)
-        np.testing.assert_allclose(j["speed"].to_numpy(), np.hypot(j["xVelocity"], j["yVelocity"]), atol=1e-9)
+        np.testing.assert_allclose(
+            j["speed"].to_numpy(), np.hypot(j["xVelocity"], j["yVelocity"]), atol=1e-9
+        )
         assert (j["speed"] >= 0).all()
-        np.testing.assert_allclose(j["acceleration"].to_numpy(), sign * j["xAcceleration"].to_numpy(), atol=1e-12)
-        np.testing.assert_allclose(j["lateral_velocity"].to_numpy(), -sign * j["yVelocity"].to_numpy(), atol=1e-12)
-        np.testing.assert_allclose(j["action_acceleration"].to_numpy(), sign * j["ax1"].to_numpy(), atol=1e-12)
-        np.testing.assert_allclose(j["action_lateral_velocity"].to_numpy(), -sign * j["vy1"].to_numpy(), atol=1e-12)
+        np.testing.assert_allclose(
+            j["acceleration"].to_numpy(), sign * j["xAcceleration"].to_numpy(), atol=1e-12
+        )
+        np.testing.assert_allclose(
+            j["lateral_velocity"].to_numpy(), -sign * j["yVelocity"].to_numpy(), atol=1e-12
+        )
+        np.testing.assert_allclose(
+            j["action_acceleration"].to_numpy(), sign * j["ax1"].to_numpy(), atol=1e-12
+        )
+        np.testing.assert_allclose(
+            j["action_lateral_velocity"].to_numpy(), -sign * j["vy1"].to_numpy(), atol=1e-12
+        )
         lane = np.where(sign < 0, j["laneId"] - 2, n_up + 2 + n_low - j["laneId"].to_numpy())
         assert (j["lane"].to_numpy() == lane).all() and (j["lane_id"] == j["laneId"]).all()
         lanes = j["lane"].to_numpy()
@@ -65,24 +87,39 @@ def test_every_row_matches_the_csv_after_the_documented_transforms(store: Store,
         assert (j["gap_front"].is_null().to_numpy() == ~has).all()
         np.testing.assert_array_equal(j["gap_front"].to_numpy()[has], j["dhw"].to_numpy()[has])
         assert (j["gap_front"].drop_nulls() > 0).all()
-        np.testing.assert_allclose(j["front_speed"].to_numpy()[has], (sign * j["precedingXVelocity"].to_numpy())[has])
+        np.testing.assert_allclose(
+            j["front_speed"].to_numpy()[has], (sign * j["precedingXVelocity"].to_numpy())[has]
+        )
         rel = sign * j["precedingXVelocity"].to_numpy() - sign * j["xVelocity"].to_numpy()
         np.testing.assert_allclose(j["relative_speed"].to_numpy()[has], rel[has], atol=1e-9)
         ttc_ok = has & (j["ttc"].to_numpy() > 0)
         assert (j["time_to_collision"].is_null().to_numpy() == ~ttc_ok).all()
-        np.testing.assert_array_equal(j["time_to_collision"].to_numpy()[ttc_ok], j["ttc"].to_numpy()[ttc_ok])
+        np.testing.assert_array_equal(
+            j["time_to_collision"].to_numpy()[ttc_ok], j["ttc"].to_numpy()[ttc_ok]
+        )
         thw_ok = has & (j["thw"].to_numpy() > 0)
-        np.testing.assert_array_equal(j["time_headway"].to_numpy()[thw_ok], j["thw"].to_numpy()[thw_ok])
-        np.testing.assert_allclose(j["t"].to_numpy(), (j["frame"] - j["initialFrame"]).to_numpy() / 25.0)
+        np.testing.assert_array_equal(
+            j["time_headway"].to_numpy()[thw_ok], j["thw"].to_numpy()[thw_ok]
+        )
+        np.testing.assert_allclose(
+            j["t"].to_numpy(), (j["frame"] - j["initialFrame"]).to_numpy() / 25.0
+        )
         assert (j["truncated"].to_numpy() == (j["frame"] == j["finalFrame"] - 1).to_numpy()).all()
         assert not j["terminated"].any()
         # Both directions now drive towards +x.
-        assert (np.diff(j.filter(pl.col("step") < 2).sort("episode", "step")["x"].to_numpy())[::2] > 0).all()
+        assert (
+            np.diff(j.filter(pl.col("step") < 2).sort("episode", "step")["x"].to_numpy())[::2] > 0
+        ).all()
 
 
 def test_episodes_and_metadata(store: Store, highd_dir: Path) -> None:
     eps = store.episodes()
-    meta = pl.concat([pl.read_csv(highd_dir / f"0{r}_tracksMeta.csv").with_columns(pl.lit(r).alias("rec")) for r in (1, 2)])
+    meta = pl.concat(
+        [
+            pl.read_csv(highd_dir / f"0{r}_tracksMeta.csv").with_columns(pl.lit(r).alias("rec"))
+            for r in (1, 2)
+        ]
+    )
     assert eps.height == meta.height
     assert eps["episode"].to_list() == list(range(eps.height))
     assert set(eps["class"].to_list()) == {"car", "truck"}
@@ -95,8 +132,22 @@ def test_episodes_and_metadata(store: Store, highd_dir: Path) -> None:
     for f in info["features"]:
         assert f["unit"] is not None and f["description"].strip()
     names = {f["name"] for f in info["features"]}
-    assert {"x", "y", "speed", "acceleration", "lateral_velocity", "lane", "gap_front", "has_front", "front_speed",
-            "relative_speed", "time_headway", "time_to_collision", "action_acceleration", "action_lateral_velocity"} <= names
+    assert {
+        "x",
+        "y",
+        "speed",
+        "acceleration",
+        "lateral_velocity",
+        "lane",
+        "gap_front",
+        "has_front",
+        "front_speed",
+        "relative_speed",
+        "time_headway",
+        "time_to_collision",
+        "action_acceleration",
+        "action_lateral_velocity",
+    } <= names
     prov = info["provenance"]
     assert prov["source_kind"] == "highd" and prov["skipped"] == []
     assert len(prov["inputs"]) == 6 and all(len(r["sha256"]) == 64 for r in prov["inputs"])
@@ -113,13 +164,25 @@ def _meta_file(folder: Path, rec: int, row: str) -> Path:
     ("row", "rec", "upper", "lower", "duration"),
     [
         # totalDrivenDistance / totalDrivenTime are elided in the reference; values filled in here.
-        ("3,25,2,-1.00,09.2017,Tue,09:54,1.011520e+03,2.361456e+05,9.015410e+03,914,685,229,8.53;12.49;16.33,21.02;24.98;28.82",
-         3, [8.53, 12.49, 16.33], [21.02, 24.98, 28.82], 1011.52),
-        ("17,25,5,-1.00,09.2017,Fri,09:35,9.119200e+02,2.572911e+05,1.008250e+04,977,793,184,7.68;11.89;15.73,20.53;24.50;28.46",
-         17, [7.68, 11.89, 15.73], [20.53, 24.50, 28.46], 911.92),
+        (
+            "3,25,2,-1.00,09.2017,Tue,09:54,1.011520e+03,2.361456e+05,9.015410e+03,914,685,229,8.53;12.49;16.33,21.02;24.98;28.82",
+            3,
+            [8.53, 12.49, 16.33],
+            [21.02, 24.98, 28.82],
+            1011.52,
+        ),
+        (
+            "17,25,5,-1.00,09.2017,Fri,09:35,9.119200e+02,2.572911e+05,1.008250e+04,977,793,184,7.68;11.89;15.73,20.53;24.50;28.46",
+            17,
+            [7.68, 11.89, 15.73],
+            [20.53, 24.50, 28.46],
+            911.92,
+        ),
     ],
 )
-def test_real_meta_rows_parse_exactly(tmp_path: Path, row: str, rec: int, upper: list[float], lower: list[float], duration: float) -> None:
+def test_real_meta_rows_parse_exactly(
+    tmp_path: Path, row: str, rec: int, upper: list[float], lower: list[float], duration: float
+) -> None:
     meta = parse_recording_meta(_meta_file(tmp_path, rec, row))
     assert meta["id"] == rec and meta["frame_rate"] == 25.0
     assert meta["month"] == "09.2017"
@@ -196,22 +259,40 @@ def _damage(kind: str, d: Path) -> tuple[str, list[str]]:
     if kind == "meta_track_without_rows":
         header, *rows = tracks.read_text().splitlines()
         tracks.write_text("\n".join([header, *(r for r in rows if r.split(",")[1] != "3")]) + "\n")
-        line = next(i for i, r in enumerate(meta.read_text().splitlines(), start=1) if r.split(",")[0] == "3")
+        line = next(
+            i
+            for i, r in enumerate(meta.read_text().splitlines(), start=1)
+            if r.split(",")[0] == "3"
+        )
         return "02_tracksMeta.csv", [f"line {line}", "numFrames", "no rows"]
     raise AssertionError(kind)
 
 
 BAD_KINDS = [
-    "missing_tracks_meta", "missing_recording_meta", "header_missing_column", "header_renamed_column",
-    "non_numeric", "non_integer_id", "truncated_last_line", "unknown_track", "frames_not_consecutive",
-    "empty_recording", "empty_cell", "tracks_not_grouped", "meta_track_without_rows",
+    "missing_tracks_meta",
+    "missing_recording_meta",
+    "header_missing_column",
+    "header_renamed_column",
+    "non_numeric",
+    "non_integer_id",
+    "truncated_last_line",
+    "unknown_track",
+    "frames_not_consecutive",
+    "empty_recording",
+    "empty_cell",
+    "tracks_not_grouped",
+    "meta_track_without_rows",
 ]
 
 
 @pytest.mark.parametrize("chunk_bytes", [None, 2048])
 @pytest.mark.parametrize("kind", BAD_KINDS)
 def test_bad_input_names_file_line_and_column(
-    kind: str, chunk_bytes: int | None, highd_dir: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str],
+    kind: str,
+    chunk_bytes: int | None,
+    highd_dir: Path,
+    tmp_path: Path,
+    capsys: pytest.CaptureFixture[str],
     monkeypatch: pytest.MonkeyPatch,
 ) -> None:
     if chunk_bytes is not None:
@@ -231,7 +312,9 @@ def test_bad_input_names_file_line_and_column(
     assert sha256_tree(d) == before
 
 
-def test_skip_bad_ingests_the_good_recordings(highd_dir: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+def test_skip_bad_ingests_the_good_recordings(
+    highd_dir: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
     d = copy_tree(highd_dir, tmp_path / "data")
     _damage("non_numeric", d)
     out = tmp_path / "store"
@@ -244,7 +327,11 @@ def test_skip_bad_ingests_the_good_recordings(highd_dir: Path, tmp_path: Path, c
     assert set(store.episodes()["recording_id"].to_list()) == {1}
     prov = store.info.provenance
     assert prov["skipped"][0]["recording"] == 2
-    assert {Path(r["path"]).name for r in prov["inputs"]} == {"01_tracks.csv", "01_tracksMeta.csv", "01_recordingMeta.csv"}
+    assert {Path(r["path"]).name for r in prov["inputs"]} == {
+        "01_tracks.csv",
+        "01_tracksMeta.csv",
+        "01_recordingMeta.csv",
+    }
 
 
 def test_same_inputs_same_steps_and_jobs_do_not_matter(highd_dir: Path, tmp_path: Path) -> None:
@@ -259,7 +346,10 @@ def test_same_inputs_same_steps_and_jobs_do_not_matter(highd_dir: Path, tmp_path
 
 
 def test_filters_and_recording_selection(highd_dir: Path, tmp_path: Path) -> None:
-    info = ingest_highd(HighDIngestParams(str(highd_dir), recordings=(2,), classes=("truck",), min_duration=8.0), tmp_path / "s")
+    info = ingest_highd(
+        HighDIngestParams(str(highd_dir), recordings=(2,), classes=("truck",), min_duration=8.0),
+        tmp_path / "s",
+    )
     eps = Store(tmp_path / "s").episodes()
     meta = pl.read_csv(highd_dir / "02_tracksMeta.csv")
     want = meta.filter((pl.col("class") == "Truck") & (pl.col("numFrames") / 25 >= 8.0))
@@ -268,7 +358,9 @@ def test_filters_and_recording_selection(highd_dir: Path, tmp_path: Path) -> Non
     assert set(eps["recording_id"].to_list()) == {2}
 
 
-def test_existing_store_needs_force(highd_dir: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+def test_existing_store_needs_force(
+    highd_dir: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
     out = tmp_path / "s"
     args = ["ingest", "highd", str(highd_dir), "--out", str(out), "--recordings", "1"]
     assert run(args) == 0
@@ -285,19 +377,29 @@ def test_recording_spec() -> None:
             parse_recording_spec(bad)
 
 
-def test_unknown_recording_is_reported(highd_dir: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
-    code = run(["ingest", "highd", str(highd_dir), "--out", str(tmp_path / "s"), "--recordings", "1,9"])
+def test_unknown_recording_is_reported(
+    highd_dir: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    code = run(
+        ["ingest", "highd", str(highd_dir), "--out", str(tmp_path / "s"), "--recordings", "1,9"]
+    )
     assert code == 1
     assert "09_tracks.csv" in capsys.readouterr().err.replace("\n", "")
 
 
-@pytest.mark.parametrize(("chunk_bytes", "batch_rows"), [(1500, 0), (7000, 900), (1 << 30, 1 << 30)])
-def test_streamed_chunks_equal_the_whole_recording(highd_dir: Path, chunk_bytes: int, batch_rows: int) -> None:
+@pytest.mark.parametrize(
+    ("chunk_bytes", "batch_rows"), [(1500, 0), (7000, 900), (1 << 30, 1 << 30)]
+)
+def test_streamed_chunks_equal_the_whole_recording(
+    highd_dir: Path, chunk_bytes: int, batch_rows: int
+) -> None:
     # Chunks smaller than one track (carried across many chunks), a few tracks, the whole file.
     params = HighDIngestParams(str(highd_dir))
     for rec in discover(highd_dir, None, "highD"):
         whole = convert_recording(rec, params)
-        stream = iter_recording(rec, params, episode_offset=5, batch_rows=batch_rows, chunk_bytes=chunk_bytes)
+        stream = iter_recording(
+            rec, params, episode_offset=5, batch_rows=batch_rows, chunk_bytes=chunk_bytes
+        )
         batches = list(stream)
         assert len(batches) > (1 if chunk_bytes < 1 << 20 else 0)
         steps = pl.concat([b.steps for b in batches])
@@ -305,8 +407,13 @@ def test_streamed_chunks_equal_the_whole_recording(highd_dir: Path, chunk_bytes:
         for b in batches:
             # Each batch holds whole episodes and exactly their episode rows.
             assert b.episodes is not None
-            assert b.episodes["episode"].to_list() == b.steps["episode"].unique(maintain_order=True).to_list()
-            assert (b.steps.group_by("episode").agg(pl.col("truncated").sum())["truncated"] == 1).all()
+            assert (
+                b.episodes["episode"].to_list()
+                == b.steps["episode"].unique(maintain_order=True).to_list()
+            )
+            assert (
+                b.steps.group_by("episode").agg(pl.col("truncated").sum())["truncated"] == 1
+            ).all()
         eps = pl.concat([b.episodes for b in batches if b.episodes is not None])
         assert eps.with_columns(pl.col("episode") - 5).equals(whole.episodes)
 
@@ -327,3 +434,18 @@ def test_small_chunks_and_every_path_write_the_same_store(
     for r in Store(tmp_path / "small").info.provenance["inputs"]:
         assert r["sha256"] == sha256_file(r["path"]) and r["size"] == Path(r["path"]).stat().st_size
     assert ref.info.provenance["inputs"] == Store(tmp_path / "whole").info.provenance["inputs"]
+
+
+def test_a_failed_stream_leaves_no_reader_or_hash_thread(
+    highd_dir: Path, tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    # Recording 01 streams several batches first; the bad cell of 02 stops the ingest.
+    monkeypatch.setattr(highd, "CHUNK_BYTES", 3000)
+    monkeypatch.setattr(highd, "BATCH_ROWS", 10)
+    d = copy_tree(highd_dir, tmp_path / "data")
+    _damage("non_numeric", d)
+    with pytest.raises(IclpipeError, match="line 40"):
+        ingest_highd(HighDIngestParams(str(d)), tmp_path / "s")
+    alive = [t.name for t in threading.enumerate() if t.name.startswith("iclpipe-")]
+    assert alive == []
+    assert not (tmp_path / "s").exists()

@@ -1,12 +1,13 @@
 from __future__ import annotations
 
+import hashlib
 import threading
 from collections.abc import Iterator
 
 import pytest
 
 from pipeline.errors import IclpipeError
-from pipeline.ingest.recordings import prefetch
+from pipeline.ingest.recordings import BackgroundHash, prefetch
 
 
 def test_prefetch_yields_everything_in_order() -> None:
@@ -41,3 +42,22 @@ def test_closing_prefetch_stops_the_producer() -> None:
     # The producer stopped a few items ahead, not at the end, and its thread is gone.
     assert len(made) <= 4
     assert not any(t.name == "iclpipe-prefetch" for t in threading.enumerate())
+
+
+def test_background_hash_is_the_hash_of_the_bytes_in_order() -> None:
+    data = bytes(range(256)) * 3000
+    h = BackgroundHash("sha256")
+    for k in range(0, len(data), 7001):
+        h.update(memoryview(data)[k : k + 7001])
+    assert h.hexdigest() == hashlib.sha256(data).hexdigest()
+    assert h.hexdigest() == hashlib.sha256(data).hexdigest()  # idempotent once closed
+    with pytest.raises(RuntimeError):
+        h.update(b"more")
+    assert not any(t.name == "iclpipe-hash" for t in threading.enumerate())
+
+
+def test_closing_a_background_hash_early_ends_its_thread() -> None:
+    h = BackgroundHash("sha256")
+    h.update(b"abc")
+    h.close()
+    assert not any(t.name == "iclpipe-hash" for t in threading.enumerate())
