@@ -196,7 +196,11 @@ def learn(params: LearnParams, out: Path, *, force: bool = False) -> dict[str, A
     if env_kwargs:
         from pipeline.constraints.driving import driving_metrics
 
-        metrics.update(driving_metrics(spec, result.constraint.numpy_fn(), features, steps))
+        # The run's own threshold (beta(1-delta) and IPCL runs differ from the env's beta).
+        beta_used = metrics.get("learning_beta", metrics.get("beta"))
+        metrics.update(
+            driving_metrics(spec, result.constraint.numpy_fn(), features, steps, beta=beta_used)
+        )
     resolved = asdict(run_params)
     with atomic_dir(out, replace=force) as tmp:
         _write_json(
