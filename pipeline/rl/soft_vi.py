@@ -76,7 +76,8 @@ def soft_policy(cmdp: TabularCMDP, rewards: np.ndarray, temperature: float) -> n
     p = cmdp.transitions.reshape(s * a, s)
     v = np.zeros(s)
     policy = np.empty((h, s, a))
-    with np.errstate(invalid="ignore"):
+    # All-forbidden rows give logsumexp(-inf) and -inf - -inf: expected, handled below.
+    with np.errstate(invalid="ignore", divide="ignore"):
         for t in range(h - 1, -1, -1):
             q = rewards + cmdp.discount * (p @ np.where(np.isfinite(v), v, 0.0)).reshape(s, a)
             q = np.where(np.isfinite(rewards), q, -np.inf)
