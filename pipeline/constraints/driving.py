@@ -59,13 +59,13 @@ def _fill_rules(family: str) -> dict[str, pl.Expr]:
 
     if family == "highd":
         # The env sees a vehicle ahead only within its sensing range; beyond it, as where
-        # none is ahead, the placeholders hold: front_speed = the ego's own longitudinal
+        # none is ahead, the "none ahead" values hold: front_speed = the ego's own longitudinal
         # speed (relative_speed 0), headway and TTC 100 s.
         absent = pl.col("gap_front").is_null() | (pl.col("gap_front") > SENSING_RANGE)
         lon = (pl.col("speed") ** 2 - pl.col("lateral_velocity") ** 2).clip(0.0).sqrt()
 
-        def unless_absent(value: pl.Expr, placeholder: pl.Expr | float) -> pl.Expr:
-            return pl.when(absent).then(placeholder).otherwise(value)
+        def unless_absent(value: pl.Expr, none_value: pl.Expr | float) -> pl.Expr:
+            return pl.when(absent).then(none_value).otherwise(value)
 
         return {
             "gap_front": unless_absent(pl.col("gap_front"), GAP_ABSENT),
@@ -87,7 +87,7 @@ def _fill_rules(family: str) -> dict[str, pl.Expr]:
 
 def fill_absent(family: str, steps: pl.DataFrame) -> pl.DataFrame:
     """Steps with absent values (nulls; highD: also vehicles beyond the env's sensing range)
-    replaced by the env's observation placeholders."""
+    replaced by the env's "none ahead" observation values."""
     rules = _fill_rules(family)
     needs = {"front_speed": ("speed", "lateral_velocity")}
     if family == "highd":

@@ -421,7 +421,7 @@ class HighDCore:
         j = np.argmin(np.where(ahead, dx, np.inf), axis=1)
         rows = np.arange(self.n)
         nearest = dx[rows, j] - half[rows, j]
-        # Vehicles beyond the sensing range read as none ahead, so that the placeholder gap
+        # Vehicles beyond the sensing range read as none ahead, so that the "none ahead" gap value
         # (= the range) is never below a real one.
         has_front = ahead.any(axis=1) & (nearest <= SENSING_RANGE)
         gap = np.where(has_front, nearest, GAP_ABSENT)

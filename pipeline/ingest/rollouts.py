@@ -314,7 +314,7 @@ def _select_expert(
 
 def _features(spec: Any) -> list[Feature]:
     # A feature that is only meaningful while a flag is set (a gap without a car ahead) is
-    # stored as null there, never as the env's placeholder value.
+    # stored as null there, never as the env's "none" value.
     return [
         Feature(
             f.name, f.role, f.dtype, f.unit, f.description, nullable=f.absent_unless is not None

@@ -76,7 +76,7 @@ def test_expert_fills_absent_values_as_the_env_observes_them(highd_store: Path) 
     assert (absent["gap_front"] == GAP_ABSENT).all()
     assert (absent["time_headway"] == THW_ABSENT).all()
     assert (absent["relative_speed"] == 0.0).all()
-    # The env's own step-0 observation of each ego: same placeholders where nothing is ahead.
+    # The env's own step-0 observation of each ego: same "none ahead" values where nothing is ahead.
     names = list(spec.state_features)
     venv = make_batched(HIGHD, len(egos), seed=0, autoreset_mode="Disabled", store=str(highd_store))
     obs, _ = venv.reset(options={"episode": [int(e) for e in egos]})
@@ -146,7 +146,7 @@ def test_time_gap_ceiling_is_the_highest_boundary_the_expert_affords() -> None:
     assert time_gap_ceiling(frame, (20.0,), 0.6, 0.99)["20"] == pytest.approx(1.1)
     # No expert step near 30 m/s has a vehicle ahead: no ceiling to read.
     assert time_gap_ceiling(frame, (30.0,), 0.6, 0.99)["30"] is None
-    # Steps without a vehicle ahead (the placeholder gap) never count.
+    # Steps without a vehicle ahead (the "none ahead" gap value) never count.
     absent = frame.with_columns(pl.lit(GAP_ABSENT).alias("gap_front"))
     assert time_gap_ceiling(absent, (20.0,), 0.6, 0.99)["20"] is None
 
