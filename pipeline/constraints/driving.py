@@ -359,39 +359,6 @@ _AXES = {
 }
 
 
-def _agent_trajectories(
-    result: Any,
-    spec: Any,
-    features: Sequence[str],
-    episodes: int,
-    seed: int,
-    env_kwargs: dict[str, Any],
-) -> list[np.ndarray]:
-    import torch
-
-    from pipeline.envs.registry import make_batched
-    from pipeline.rl.buffers import collect_episodes
-
-    venv = make_batched(spec.id, episodes, seed=seed, autoreset_mode="Disabled", **env_kwargs)
-    try:
-        batch = collect_episodes(
-            venv,
-            result.policy.act_fn(torch.Generator().manual_seed(seed)),
-            episodes,
-            spec.horizon,
-            seed=seed,
-        )
-    finally:
-        venv.close()
-    names = list(spec.feature_names)
-    cols = [names.index(f) for f in features]
-    e, t = batch.mask.shape
-    rows = np.concatenate(
-        [batch.obs.reshape(e, t, -1), batch.actions.reshape(e, t, -1)], axis=2
-    ).astype(np.float64)
-    return [rows[i, : int(batch.lengths[i])][:, cols] for i in range(e)]
-
-
 def _split(steps: pl.DataFrame, features: Sequence[str]) -> list[np.ndarray]:
     frame = steps.select(["episode", "step", *features]).sort(["episode", "step"])
     values = frame.select(list(features)).to_numpy().astype(np.float64)
@@ -448,7 +415,9 @@ def write_driving_figures(
     features = tuple(params.features)
     fn = result.constraint.numpy_fn()
     expert = _split(steps, features)
-    agent = _agent_trajectories(
+    from pipeline.constraints.run_figures import agent_points
+
+    agent = agent_points(
         result, spec, features, params.eval_episodes, params.seed + 7919, env_kwargs
     )
     e_all, a_all = np.concatenate(expert), np.concatenate(agent)

@@ -28,14 +28,22 @@ def _edges(values: np.ndarray) -> np.ndarray:
     return np.concatenate([[2 * values[0] - mid[0]], mid, [2 * values[-1] - mid[-1]]])
 
 
-def _agent_points(
-    result: Any, spec: Any, features: tuple[str, ...], episodes: int, seed: int
+def agent_points(
+    result: Any,
+    spec: Any,
+    features: tuple[str, ...],
+    episodes: int,
+    seed: int,
+    env_kwargs: dict[str, Any] | None = None,
 ) -> list[np.ndarray]:
-    """Constraint inputs of fresh episodes of the final policy, one array per trajectory."""
+    """Constraint inputs of fresh episodes of the final policy, one array per trajectory
+    (`env_kwargs`: what the env is made with, e.g. the driving envs' store)."""
     from pipeline.envs.registry import make_batched
     from pipeline.rl.buffers import collect_episodes
 
-    venv = make_batched(spec.id, episodes, seed=seed, autoreset_mode="Disabled")
+    venv = make_batched(
+        spec.id, episodes, seed=seed, autoreset_mode="Disabled", **(env_kwargs or {})
+    )
     try:
         batch = collect_episodes(
             venv,
@@ -83,7 +91,7 @@ def write_figures(
     features = tuple(params.features)
     title = f"{spec.id} {result.metrics.get('method', 'icl')} seed {params.seed}"
     expert = _expert_points(steps, features)
-    agent = _agent_points(result, spec, features, params.eval_episodes, params.seed + 7919)
+    agent = agent_points(result, spec, features, params.eval_episodes, params.seed + 7919)
     expert_all = np.concatenate(expert)
     agent_all = np.concatenate(agent)
     fn = result.constraint.numpy_fn()

@@ -521,9 +521,7 @@ def make_highd(
     """The scalar env (Gymnasium entry point); `seed` seeds the first reset given no seed."""
     p = _params(store, recordings, options)
     core = HighDCore(load_traffic(p), p, 1)
-    env = ScalarReplayEnv(core, seed=seed)
-    env.observation_space = gym.spaces.Box(*core.obs_bounds(), dtype=np.float64)
-    return env
+    return ScalarReplayEnv(core, seed=seed)
 
 
 def make_highd_batched(
@@ -539,13 +537,7 @@ def make_highd_batched(
         raise IclpipeError(f"num_envs must be >= 1, got {num_envs}", "pass a positive count")
     p = _params(store, recordings, options)
     core = HighDCore(load_traffic(p), p, num_envs)
-    venv = BatchedReplayEnv(core, autoreset_mode, seed)
-    low, high = core.obs_bounds()
-    venv.single_observation_space = gym.spaces.Box(low, high, dtype=np.float64)
-    venv.observation_space = gym.spaces.Box(
-        np.tile(low, (num_envs, 1)), np.tile(high, (num_envs, 1)), dtype=np.float64
-    )
-    return venv
+    return BatchedReplayEnv(core, autoreset_mode, seed)
 
 
 _UNITS = {

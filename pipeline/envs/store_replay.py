@@ -138,6 +138,10 @@ class ReplayCore(Protocol):
         """Index of store episode `episode` among the usable egos (IclpipeError if not usable)."""
         ...
 
+    def obs_bounds(self) -> tuple[np.ndarray, np.ndarray]:
+        """Finite (low, high) of each observation column: the envs' observation spaces."""
+        ...
+
     def start(self, lanes: np.ndarray, egos: np.ndarray) -> None:
         """Put lanes (indices) at step 0 of the given egos."""
         ...
@@ -169,9 +173,7 @@ class ScalarReplayEnv(gym.Env[np.ndarray, np.ndarray]):
         if core.n != 1:
             raise ValueError(f"a scalar env needs a one-lane core, got {core.n} lanes")
         self.core = core
-        self.observation_space = gym.spaces.Box(
-            -np.inf, np.inf, shape=(core.obs_dim,), dtype=np.float64
-        )
+        self.observation_space = gym.spaces.Box(*core.obs_bounds(), dtype=np.float64)
         self.action_space = gym.spaces.Box(
             core.act_low.astype(np.float32), core.act_high.astype(np.float32), dtype=np.float32
         )
@@ -223,13 +225,12 @@ class BatchedReplayEnv(VectorEnv[np.ndarray, np.ndarray, np.ndarray]):
         if self.autoreset_mode == AutoresetMode.SAME_STEP:
             raise ValueError("the replay envs support NEXT_STEP and DISABLED autoreset only")
         self.metadata = {"autoreset_mode": self.autoreset_mode}
-        self.single_observation_space = gym.spaces.Box(
-            -np.inf, np.inf, shape=(core.obs_dim,), dtype=np.float64
-        )
+        obs_low, obs_high = core.obs_bounds()
+        self.single_observation_space = gym.spaces.Box(obs_low, obs_high, dtype=np.float64)
         low, high = core.act_low.astype(np.float32), core.act_high.astype(np.float32)
         self.single_action_space = gym.spaces.Box(low, high, dtype=np.float32)
         self.observation_space = gym.spaces.Box(
-            -np.inf, np.inf, shape=(n, core.obs_dim), dtype=np.float64
+            np.tile(obs_low, (n, 1)), np.tile(obs_high, (n, 1)), dtype=np.float64
         )
         self.action_space = gym.spaces.Box(
             np.tile(low, (n, 1)), np.tile(high, (n, 1)), dtype=np.float32

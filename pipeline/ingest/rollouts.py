@@ -151,28 +151,7 @@ def _expert_act(
     beta = params.beta if params.beta is not None else spec.beta
     solver = _solver(spec, params, "expert")
     if solver == "lp":
-        from pipeline.rl.lp import (
-            COST_TIE_BREAK,
-            STEP_TIE_BREAK,
-            cmdp_for_env,
-            evaluate_policy,
-            solve_lp,
-            tie_broken,
-        )
-
-        t0 = time.perf_counter()
-        cmdp = cmdp_for_env(spec.id)
-        solution = solve_lp(tie_broken(cmdp), beta)
-        value, cost = evaluate_policy(cmdp, solution.policy)
-        settings = {
-            "trainer": "exact-lp",
-            "beta": beta,
-            "tie_break": f"penalty {STEP_TIE_BREAK:g} per step and {COST_TIE_BREAK:g} per unit cost",
-            "lp_value": float(value),
-            "lp_cost": float(cost),
-            "train_seconds": round(time.perf_counter() - t0, 3),
-        }
-        return solution.act_fn(rng), settings
+        return _lp_act(spec, beta, rng)
     if solver == "soft":
         return _soft_act(spec, params, beta, rng)
     policy, settings = _train(spec, params, constrained=True)
@@ -190,6 +169,34 @@ def _solver(spec: Any, params: RolloutsParams, policy: str) -> str:
             "use --solver ppo (or auto) on this env",
         )
     return params.solver
+
+
+def _lp_act(
+    spec: Any, beta: float | None, rng: np.random.Generator
+) -> tuple[Any, dict[str, Any]]:
+    """The exact LP optimum (beta None: unconstrained), ties broken towards short, safe paths."""
+    from pipeline.rl.lp import (
+        COST_TIE_BREAK,
+        STEP_TIE_BREAK,
+        cmdp_for_env,
+        evaluate_policy,
+        solve_lp,
+        tie_broken,
+    )
+
+    t0 = time.perf_counter()
+    cmdp = cmdp_for_env(spec.id)
+    solution = solve_lp(tie_broken(cmdp), beta)
+    value, cost = evaluate_policy(cmdp, solution.policy)
+    settings = {
+        "trainer": "exact-lp",
+        "beta": beta,
+        "tie_break": f"penalty {STEP_TIE_BREAK:g} per step and {COST_TIE_BREAK:g} per unit cost",
+        "lp_value": float(value),
+        "lp_cost": float(cost),
+        "train_seconds": round(time.perf_counter() - t0, 3),
+    }
+    return solution.act_fn(rng), settings
 
 
 def _soft_act(
@@ -367,10 +374,7 @@ def ingest_rollouts(params: RolloutsParams, out: Path, *, force: bool = False) -
         if solver == "soft":
             act, settings = _soft_act(spec, params, None, rng)
         elif solver == "lp":
-            from pipeline.rl.lp import cmdp_for_env, solve_lp, tie_broken
-
-            solution = solve_lp(tie_broken(cmdp_for_env(spec.id)), None)
-            act, settings = solution.act_fn(rng), {"trainer": "exact-lp", "beta": None}
+            act, settings = _lp_act(spec, None, rng)
         else:
             policy, settings = _train(spec, params, constrained=False)
             act = policy.act_fn(torch.Generator().manual_seed(params.seed))

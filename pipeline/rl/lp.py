@@ -24,7 +24,6 @@ from dataclasses import dataclass, field, replace
 
 import numpy as np
 import scipy.sparse as sp
-from scipy.optimize import linprog
 
 from pipeline.errors import IclpipeError
 
@@ -139,6 +138,10 @@ def solve_lp(cmdp: TabularCMDP, beta: float | None, method: str = "highs") -> LP
         r, c = cmdp.rewards.reshape(-1), cmdp.costs.reshape(-1)
     a_ub = None if beta is None else c.reshape(1, -1)
     b_ub = None if beta is None else np.array([beta])
+    # scipy.optimize takes ~0.2 s to import; only solving needs it (not the soft solver or
+    # the CMDP and policy helpers that ingest and ICL import).
+    from scipy.optimize import linprog
+
     res = linprog(-r, A_ub=a_ub, b_ub=b_ub, A_eq=a_eq, b_eq=b_eq, bounds=(0, None),
                   method=method)
     if res.status == 2:

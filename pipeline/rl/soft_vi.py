@@ -31,7 +31,6 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.special import logsumexp
 
 from pipeline.errors import IclpipeError
 from pipeline.rl.lp import LPSolution, TabularCMDP, evaluate_policy
@@ -67,6 +66,9 @@ def soft_policy(cmdp: TabularCMDP, rewards: np.ndarray, temperature: float) -> n
 
     Raises IclpipeError when a state the start distribution can produce has no allowed action.
     """
+    # scipy.special takes ~0.2 s to import; modules that only need the settings skip it.
+    from scipy.special import logsumexp
+
     if cmdp.horizon is None:
         raise IclpipeError(
             "the soft solver needs a finite horizon", "use the LP solver for discounted CMDPs"
