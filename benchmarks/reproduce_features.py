@@ -16,6 +16,7 @@ Run: `nice python benchmarks/reproduce_features.py --tables 6.4 --rl-epochs 150`
 from __future__ import annotations
 
 import argparse
+import time
 from pathlib import Path
 from typing import Any
 
@@ -60,11 +61,11 @@ def stores(args: argparse.Namespace, env: str, seed: int) -> tuple[Path, Path]:
 
 
 def rank(args: argparse.Namespace, pair: tuple[Path, Path], method: str, env: str, seed: int = 0,
-         icl: bool = False, limit: int | None = None) -> dict[str, Any]:
+         icl: bool = False, limit: int | None = None, until: list[str] | None = None) -> dict[str, Any]:
     return select_features(FeatureSelectionParams(
         str(pair[0]), str(pair[1]), method=method, bins="raw", with_icl=icl, env=env if icl else None,
         seed=seed, max_features=limit, icl_iterations=args.icl_iterations,
-        icl_rl_epochs=args.icl_rl_epochs))
+        icl_rl_epochs=args.icl_rl_epochs, until=tuple(until) if icl and until else None))
 
 
 def order(result: dict[str, Any]) -> list[str]:
@@ -81,21 +82,27 @@ def table_ranking(args: argparse.Namespace, table: str, pair: tuple[Path, Path],
                   f"{THESIS_6_11.get(env, '-')})")
 
 
-def position_of(feature: str, result: dict[str, Any]) -> int | None:
+def position_of(feature: str, result: dict[str, Any]) -> str:
     names = order(result)
-    return names.index(feature) + 1 if feature in names else None
+    return str(names.index(feature) + 1) if feature in names else f">{len(names)}"
 
 
-def table_positions(args: argparse.Namespace, table: str, env: str, features: list[str], thesis: str) -> None:
-    print(f"\n== Table {table}: {env}, position of {', '.join(features)} over seeds {args.seeds}")
+def table_positions(args: argparse.Namespace, table: str, env: str, features: list[str], thesis: str,
+                    until: list[str] | None = None) -> None:
+    """With `until`, the ICL rounds stop once those features are picked (as the thesis did for
+    Ant and HalfCheetah); --icl-limit caps the rounds either way."""
+    print(f"\n== Table {table}: {env}, position of {', '.join(features)} over seeds {args.seeds}", flush=True)
     for icl in (False, True):
         rows = []
         for seed in range(1, args.seeds + 1):
+            started = time.perf_counter()
             res = rank(args, stores(args, env, seed), "ks2st", env, seed=seed, icl=icl,
-                       limit=None if not icl else args.icl_limit)
+                       limit=None if not icl else args.icl_limit, until=until)
             rows.append(" ".join(f"{f}#{position_of(f, res)}" for f in features))
-        print(f"{'with' if icl else 'without'} ICL: " + " | ".join(rows))
-    print(f"thesis: {thesis}")
+            print(f"  seed {seed} {'with' if icl else 'without'} ICL: {rows[-1]} "
+                  f"({time.perf_counter() - started:.0f} s)", flush=True)
+        print(f"{'with' if icl else 'without'} ICL: " + " | ".join(rows), flush=True)
+    print(f"thesis: {thesis}", flush=True)
 
 
 def main() -> None:
@@ -108,7 +115,8 @@ def main() -> None:
     ap.add_argument("--gridworld-solver", default="soft", choices=["soft", "lp", "ppo"])
     ap.add_argument("--icl-iterations", type=int, default=2)
     ap.add_argument("--icl-rl-epochs", type=int, default=20)
-    ap.add_argument("--icl-limit", type=int, default=6, help="with ICL, rounds at most (MuJoCo)")
+    ap.add_argument("--icl-limit", type=int, default=10,
+                    help="with ICL, picks at most (MuJoCo: the rounds also stop once x is picked)")
     ap.add_argument("--seeds", type=int, default=5)
     ap.add_argument("--highd-expert", help="expert store for Table 6.6 (e.g. from `iclpipe ingest highd`)")
     ap.add_argument("--highd-nominal", help="nominal store for Table 6.6")
@@ -128,8 +136,9 @@ def main() -> None:
             table_positions(args, "6.2", ENVS["6.2"], ["x", "x_bogus"], THESIS_6_2)
         elif table in ("6.9", "6.10"):
             env = ENVS[table]
-            table_positions(args, table, env, list(get_spec(f"iclpipe/{env}-v0").constraint_features),
-                            THESIS_6_9 if table == "6.9" else THESIS_6_10)
+            target = list(get_spec(f"iclpipe/{env}-v0").constraint_features)
+            table_positions(args, table, env, target, THESIS_6_9 if table == "6.9" else THESIS_6_10,
+                            until=target)
         else:
             raise SystemExit(f"unknown table {table!r}")
 

@@ -71,6 +71,7 @@ def select_features_cmd(
     with_icl: Annotated[bool, typer.Option("--with-icl", help="KS2ST with ICL (thesis Algorithm 7): retrain ICL on the selected features each round.")] = False,
     env: Annotated[str | None, typer.Option("--env", help="Environment the ICL rounds train in (with --with-icl).")] = None,
     max_features: Annotated[int | None, typer.Option("--max-features", help="Select at most K features (with ICL: run at most K rounds).")] = None,
+    until: Annotated[str | None, typer.Option("--until", help="With --with-icl: comma-separated features; stop the rounds once all of them are picked.")] = None,
     seed: Annotated[int, typer.Option("--seed", help="Seed of the ICL rounds.")] = 0,
     icl_iterations: Annotated[int | None, typer.Option("--icl-iterations", help="With --with-icl: ICL iterations per round [default: the env family's thesis setting].")] = None,
     rl_epochs: Annotated[int | None, typer.Option("--rl-epochs", help="With --with-icl: PPO epochs per ICL iteration [default: the env family's thesis setting].")] = None,
@@ -97,6 +98,7 @@ def select_features_cmd(
         icl_iterations=icl_iterations,
         icl_rl_epochs=rl_epochs,
         icl_episodes=icl_episodes,
+        until=None if until is None else tuple(f.strip() for f in until.split(",") if f.strip()),
     )
     result = select_features(params, out, force=force)
     _print_table(result)

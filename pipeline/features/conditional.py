@@ -183,11 +183,13 @@ def rank_with_resampling(
     limit: int | None = None,
     workers: int = 1,
     on_pick: Callable[[int, Pick], None] | None = None,
+    until: Sequence[str] | None = None,
 ) -> list[Pick]:
     """Algorithm 7: pick features one by one, new nominal rows from `sample_nominal` each round.
 
-    Runs until every feature is ranked, or `limit` picks (each round after the first costs a
-    call of `sample_nominal`, in the thesis an ICL training run).
+    Runs until every feature is ranked, or `limit` picks, or every feature of `until` is picked
+    (each round after the first costs a call of `sample_nominal`, in the thesis an ICL training
+    run).
     """
     _check_table(nominal, features, "the nominal data")
     remaining = list(features)
@@ -195,7 +197,14 @@ def rank_with_resampling(
     picks: list[Pick] = []
     limit = len(features) if limit is None else min(limit, len(features))
     current = nominal
-    while remaining and len(picks) < limit:
+    wanted = set(until or ())
+    unknown = sorted(wanted - set(features))
+    if unknown:
+        raise IclpipeError(
+            f"until names features that are not ranked: {', '.join(unknown)}",
+            f"name features among: {', '.join(features)}",
+        )
+    while remaining and len(picks) < limit and not (wanted and wanted <= set(selected)):
         if selected:
             current = sample_nominal(tuple(selected))
             _check_table(current, features, f"nominal data for {', '.join(selected)}")

@@ -74,6 +74,9 @@ class FeatureSelectionParams:
     """PPO epochs per ICL iteration (None: the env family's thesis setting)."""
     icl_episodes: int | None = None
     """Rollouts of each round's ICL agent (None: as many episodes as the nominal store has)."""
+    until: tuple[str, ...] | None = None
+    """With ICL: stop the rounds once all these features are picked (the thesis's protocol for
+    Ant and HalfCheetah, where ranking all 121 features would cost 120 ICL runs)."""
 
     def __post_init__(self) -> None:
         if self.features is not None:
@@ -98,6 +101,12 @@ class FeatureSelectionParams:
             )
         if self.with_icl and not self.env:
             raise IclpipeError("with_icl needs the environment the ICL rounds train in", "pass --env ENV")
+        if self.until is not None:
+            object.__setattr__(self, "until", tuple(self.until))
+            if not self.until:
+                raise IclpipeError("until is an empty list", "name the features to stop at, or leave it out")
+            if not self.with_icl:
+                raise IclpipeError("until applies to the ICL rounds only", "add --with-icl, or leave --until out")
         for name in ("icl_iterations", "icl_rl_epochs", "icl_episodes"):
             value = getattr(self, name)
             if value is not None and (isinstance(value, bool) or not isinstance(value, int) or value < 1):
@@ -304,7 +313,7 @@ def rank_features(params: FeatureSelectionParams, *, sampler: NominalSampler | N
         picks: list[Pick] = rank_with_resampling(
             expert, nominal, features, _discrete(expert_store, features),
             sampler if sampler is not None else _trainer_sampler(params, features),
-            limit=params.max_features, workers=default_workers(),
+            limit=params.max_features, workers=default_workers(), until=params.until,
         )
         entries = [RankEntry(r + 1, p.feature, None, p.statistic, p.p_value) for r, p in enumerate(picks)]
         details = {p.feature: {"cells": p.n_cells} for p in picks}
@@ -334,7 +343,8 @@ def rank_features(params: FeatureSelectionParams, *, sampler: NominalSampler | N
         "stop_rule": (
             f"selection stops at the first feature with p-value > {params.alpha}" if ks
             else "selection stops at the first feature whose criterion value is <= 0"
-        ) + (f", and after {params.max_features} features" if params.max_features else ""),
+        ) + (f", and after {params.max_features} features" if params.max_features else "")
+        + (f"; the ICL rounds stop once {', '.join(params.until)} are picked" if params.until else ""),
         "notes": notes,
         "features": details,
     }

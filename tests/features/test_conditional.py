@@ -131,3 +131,24 @@ def test_resampled_data_is_checked() -> None:
         rank_with_resampling(
             expert, nominal, features, dict.fromkeys(features, False), lambda s: _table(x=np.ones(0), v=np.ones(0))
         )
+
+
+def test_until_stops_the_rounds_once_its_features_are_picked() -> None:
+    rng = np.random.default_rng(3)
+    features = ["x", "x_bogus", "v", "w"]
+    discrete = dict.fromkeys(features, False)
+    expert = _bogus_world(rng, 2000, {"x", "v"})
+    nominal = _bogus_world(rng, 2000, set())
+    calls: list[tuple[str, ...]] = []
+
+    def sampler(selected: tuple[str, ...]) -> Table:
+        calls.append(selected)
+        return _bogus_world(np.random.default_rng(len(calls)), 2000, set(selected))
+
+    picks = rank_with_resampling(expert, nominal, features, discrete, sampler, until=["v"])
+    order = [p.feature for p in picks]
+    # v comes second (test above), so exactly one resampling round runs and nothing after v.
+    assert order[-1] == "v" and len(order) == 2
+    assert calls == [tuple(order[:1])]
+    with pytest.raises(IclpipeError, match="not ranked: nope"):
+        rank_with_resampling(expert, nominal, features, discrete, sampler, until=["nope"])
