@@ -282,6 +282,7 @@ class IclParams:
             rl_preset=pick("rl_preset"),
             keep_best=pick("keep_best"),
             mixture_cap=pick("mixture_cap"),
+            rl_overrides=self.rl_overrides or tuple(d.get("rl_overrides", ())),
         )
 
     @property
