@@ -22,10 +22,10 @@ Checks, each printed with its numbers and PASS/FAIL:
 
 Each learning run uses 60 of the store's usable egos or lane changes (the thesis's experts had
 50 trajectories) and fits the flow for 5 epochs. The default budget keeps a run to a few CPU
-minutes: highD 3 ICL iterations x 30 PPO epochs (snapshots every 15) and 20 x 20 adjustment
-steps; exiD 3 x 20 PPO-Lagrangian epochs and 20 x 20 steps. --thesis-budget runs the learn
-stage's defaults instead (highD 3 x 50 and 25 x 25, exiD 5 x 50 and 25 x 25: 6 and 18 minutes
-on a loaded 2-core machine).
+minutes: highD 6 ICL iterations x 30 PPO epochs (snapshots every 15; the learn stage's tuned
+highD forward step, see IclParams) and 20 x 20 adjustment steps; exiD 3 x 20 PPO-Lagrangian
+epochs and 20 x 20 steps. --thesis-budget runs the learn stage's defaults instead (highD
+6 x 30 and 25 x 25, exiD 5 x 50 and 25 x 25).
 """
 
 from __future__ import annotations
@@ -59,7 +59,7 @@ DATA_SEED = 3
 """Seed of the synthetic recordings (the learning seed is --seed)."""
 SMALL_BUDGET = {
     "highd": {
-        "iterations": 3,
+        "iterations": 6,
         "rl_epochs": 30,
         "snapshot_every": 15,
         "adjust_outer": 20,

@@ -65,7 +65,8 @@ def rank(args: argparse.Namespace, pair: tuple[Path, Path], method: str, env: st
     return select_features(FeatureSelectionParams(
         str(pair[0]), str(pair[1]), method=method, bins="raw", with_icl=icl, env=env if icl else None,
         seed=seed, max_features=limit, icl_iterations=args.icl_iterations,
-        icl_rl_epochs=args.icl_rl_epochs, until=tuple(until) if icl and until else None))
+        icl_rl_epochs=args.icl_rl_epochs, icl_mixture_trajectories=args.icl_mixture_trajectories,
+        until=tuple(until) if icl and until else None))
 
 
 def order(result: dict[str, Any]) -> list[str]:
@@ -117,6 +118,8 @@ def main() -> None:
     ap.add_argument("--icl-rl-epochs", type=int, default=20)
     ap.add_argument("--icl-limit", type=int, default=10,
                     help="with ICL, picks at most (MuJoCo: the rounds also stop once x is picked)")
+    ap.add_argument("--icl-mixture-trajectories", type=int, default=None,
+                    help="mixture trajectories per ICL adjustment step in the rounds (default 50)")
     ap.add_argument("--seeds", type=int, default=5)
     ap.add_argument("--highd-expert", help="expert store for Table 6.6 (e.g. from `iclpipe ingest highd`)")
     ap.add_argument("--highd-nominal", help="nominal store for Table 6.6")

@@ -76,6 +76,7 @@ def select_features_cmd(
     icl_iterations: Annotated[int | None, typer.Option("--icl-iterations", help="With --with-icl: ICL iterations per round [default: the env family's thesis setting].")] = None,
     rl_epochs: Annotated[int | None, typer.Option("--rl-epochs", help="With --with-icl: PPO epochs per ICL iteration [default: the env family's thesis setting].")] = None,
     icl_episodes: Annotated[int | None, typer.Option("--icl-episodes", help="With --with-icl: rollouts of each round's ICL agent [default: the nominal store's episode count].")] = None,
+    icl_mixture_trajectories: Annotated[int | None, typer.Option("--icl-mixture-trajectories", help="With --with-icl: mixture trajectories per adjustment step of each round's ICL [default: 50].")] = None,
     json_out: Annotated[bool, typer.Option("--json", help="Print the ranking as one JSON object on stdout.")] = False,
     out: Annotated[Path | None, typer.Option("--out", help="Folder to write ranking.json and ecdf.png into (must not exist unless --force).")] = None,
     force: Annotated[bool, typer.Option("--force", help="Replace an existing --out folder.")] = False,
@@ -98,6 +99,7 @@ def select_features_cmd(
         icl_iterations=icl_iterations,
         icl_rl_epochs=rl_epochs,
         icl_episodes=icl_episodes,
+        icl_mixture_trajectories=icl_mixture_trajectories,
         until=None if until is None else tuple(f.strip() for f in until.split(",") if f.strip()),
     )
     result = select_features(params, out, force=force)

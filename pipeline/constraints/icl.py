@@ -31,6 +31,7 @@ import numpy as np
 import polars as pl
 import torch
 
+from pipeline.constraints.driving_data import NOMINAL_PPO
 from pipeline.constraints.flow import fit_flow
 from pipeline.constraints.forward_rl import lp_policy, ppo_policy, soft_policy_under
 from pipeline.constraints.ipcl import IpclSettings
@@ -87,7 +88,8 @@ TUNED_SETTINGS: dict[str, dict[str, Any]] = {
                  "mixture_cap": 1.0},
     "mujoco": dict(THESIS_SETTINGS["mujoco"]),
     "highway": dict(THESIS_SETTINGS["highway"]),
-    "highd": dict(THESIS_SETTINGS["highd"]),
+    "highd": {**THESIS_SETTINGS["highd"], "iterations": 6, "rl_epochs": 30, "snapshot_every": 15,
+              "rl_overrides": tuple(NOMINAL_PPO.items())},
     "exid": dict(THESIS_SETTINGS["exid"]),
 }
 _FAMILY_GRID: dict[str, MetricGrid] = {
@@ -157,6 +159,14 @@ class IclParams:
       to fit one seed in 15 minutes on 2 cores.
     - keep_best (PPO runs): return the best-return epoch's policy among those (second half of
       training) whose rollouts met the constraint, as the IPCL code's early stopping did.
+    - highD: PPO with driving_data.NOMINAL_PPO's settings (larger steps, 200 minibatches of
+      256, initial action std 0.3) and 6 iterations x 30 epochs (thesis 3 x 50). Why: at 25 Hz
+      one acceleration moves the return by ~0.1%, so the thesis's PPO settings left the agent
+      driving like the recorded drivers, and the learned cost collapsed to ~0 (cost at zero gap
+      2e-5, no time-gap boundary, synthetic T = 1.5 s). With these settings the first
+      iterations' agents exceed the drivers' speeds, the constraint first learns a speed limit,
+      and the later agents, held below it, close in on the vehicle ahead, which draws the gap
+      boundary (implied time gap at 30 m/s 1.29 s after 6 iterations; after 3 it had none).
     - IPCL (ipcl.learn_ipcl) uses PPO with the PCRL hook wherever it uses PPO; its mixture
       offset is 1e-3 as in the IPCL code, and the reparameterized actions reproduce the taken
       ones (conditional Gumbel noise; see ipcl.conditional_gumbel_softmax).

@@ -73,6 +73,13 @@ def _forward_like(nominal: Any) -> dict[str, Any]:
     }
 
 
+def _round_settings(params: FeatureSelectionParams) -> dict[str, Any]:
+    """IclParams fields the selection params override (None: ICL's own default)."""
+    if params.icl_mixture_trajectories is None:
+        return {}
+    return {"mixture_trajectories": params.icl_mixture_trajectories}
+
+
 def icl_nominal_rollouts(params: FeatureSelectionParams, selected: tuple[str, ...]) -> pl.DataFrame:
     """ICL on `selected` as the constraint's inputs, then rollouts of its final policy."""
     import torch
@@ -103,6 +110,7 @@ def icl_nominal_rollouts(params: FeatureSelectionParams, selected: tuple[str, ..
             iterations=params.icl_iterations,
             rl_epochs=params.icl_rl_epochs,
             snapshot_every=params.icl_rl_epochs,
+            **_round_settings(params),
             **_forward_like(Store(params.nominal)),
         ),
         steps,

@@ -74,6 +74,10 @@ class FeatureSelectionParams:
     """PPO epochs per ICL iteration (None: the env family's thesis setting)."""
     icl_episodes: int | None = None
     """Rollouts of each round's ICL agent (None: as many episodes as the nominal store has)."""
+    icl_mixture_trajectories: int | None = None
+    """Mixture trajectories drawn per adjustment step of each round's ICL (None: ICL's 50).
+    On MuJoCo these rollouts are most of a round's cost (25 x 50 trajectories of 500 steps
+    per iteration against 80k steps of PPO)."""
     until: tuple[str, ...] | None = None
     """With ICL: stop the rounds once all these features are picked (the thesis's protocol for
     Ant and HalfCheetah, where ranking all 121 features would cost 120 ICL runs)."""
@@ -107,7 +111,7 @@ class FeatureSelectionParams:
                 raise IclpipeError("until is an empty list", "name the features to stop at, or leave it out")
             if not self.with_icl:
                 raise IclpipeError("until applies to the ICL rounds only", "add --with-icl, or leave --until out")
-        for name in ("icl_iterations", "icl_rl_epochs", "icl_episodes"):
+        for name in ("icl_iterations", "icl_rl_epochs", "icl_episodes", "icl_mixture_trajectories"):
             value = getattr(self, name)
             if value is not None and (isinstance(value, bool) or not isinstance(value, int) or value < 1):
                 raise IclpipeError(f"{name} = {value!r}", "use a whole number >= 1, or leave it out")

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -85,7 +86,10 @@ def test_icl_effort_params_reach_the_trainer(gridworld_stores: tuple[Path, Path]
 
     expert, nominal = gridworld_stores
     params = FeatureSelectionParams(str(expert), str(nominal), with_icl=True, env="GridworldA",
-                                    icl_iterations=1, icl_rl_epochs=1, icl_episodes=3, seed=2)
+                                    icl_iterations=1, icl_rl_epochs=1, icl_episodes=3, seed=2,
+                                    icl_mixture_trajectories=4)
+    assert icl_rounds._round_settings(params) == {"mixture_trajectories": 4}
+    assert icl_rounds._round_settings(replace(params, icl_mixture_trajectories=None)) == {}
     torch.manual_seed(0)
     frame = icl_rounds.icl_nominal_rollouts(params, ("row",))
     assert frame["episode"].n_unique() == 3

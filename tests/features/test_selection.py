@@ -194,6 +194,7 @@ def test_alpha_outside_unit_interval(pair: tuple[Path, Path], alpha: float) -> N
         ({"with_icl": True}, "environment"),
         ({"with_icl": True, "env": "e", "method": "cmim"}, "ks2st only"),
         ({"with_icl": True, "env": "e", "icl_rl_epochs": 0}, "icl_rl_epochs"),
+        ({"with_icl": True, "env": "e", "icl_mixture_trajectories": 0}, "icl_mixture_trajectories"),
         ({"until": ("x",)}, "ICL rounds only"),
         ({"with_icl": True, "env": "e", "until": ()}, "empty"),
     ],
