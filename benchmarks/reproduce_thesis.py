@@ -5,7 +5,7 @@
         --seeds 5 --work /tmp/repro --out docs/reproduction.md
 
 Cells (thesis tables): 4.2/4.3 ICL on GridworldA, GridworldB, CartPoleMR, CartPoleMid; A.1/A.2
-ICL on slippery GridworldA (p 0.1, 0.3, 0.5; PPO-trained experts there, the LP is slow);
+ICL on slippery GridworldA (p 0.1, 0.3, 0.5; exact LP experts under the slip transitions);
 5.2-5.4 ICL with beta(1-delta) and IPCL on Gridworld (= GridworldA, delta 0.6) and CartPole
 (delta 0.7); Gridworld-O (Figure 5.2: no numbers in the thesis) with ICL, ICL beta(1-delta) and
 IPCL. Each run is one `iclpipe learn` stage call (the same function the CLI calls) writing a
