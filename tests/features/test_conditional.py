@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from collections.abc import Callable
+
 import numpy as np
 import pytest
 import scipy.stats
@@ -88,15 +90,30 @@ def _bogus_world(rng: np.random.Generator, n: int, constrained: set[str]) -> Tab
     )
 
 
+def _bogus_case(seed: int) -> tuple[list[str], dict[str, bool], Table, Table]:
+    """Features, their discreteness, expert data (x and v constrained) and nominal data."""
+    rng = np.random.default_rng(seed)
+    features = ["x", "x_bogus", "v", "w"]
+    return (features, dict.fromkeys(features, False), _bogus_world(rng, 2000, {"x", "v"}),
+            _bogus_world(rng, 2000, set()))
+
+
+def _recording_sampler(calls: list[tuple[str, ...]]) -> Callable[[tuple[str, ...]], Table]:
+    """Nominal data from an agent constrained on the selected features; records each call."""
+
+    def sampler(selected: tuple[str, ...]) -> Table:
+        calls.append(selected)
+        return _bogus_world(np.random.default_rng(len(calls)), 2000, set(selected))
+
+    return sampler
+
+
 def test_bogus_copy_falls_behind_with_resampling() -> None:
     """Thesis Table 6.2 in miniature: without ICL x and its copy come first; with nominal data
     from an agent that respects the constraint on the selected features, the copy falls back."""
-    rng = np.random.default_rng(1)
-    features = ["x", "x_bogus", "v", "w"]
-    discrete = dict.fromkeys(features, False)
-    expert = _bogus_world(rng, 2000, {"x", "v"})
-    nominal = _bogus_world(rng, 2000, set())
+    features, discrete, expert, nominal = _bogus_case(1)
     calls: list[tuple[str, ...]] = []
+    sampler = _recording_sampler(calls)
 
     def never(selected: tuple[str, ...]) -> Table:
         raise AssertionError("plain KS2ST must not resample")
@@ -106,10 +123,6 @@ def test_bogus_copy_falls_behind_with_resampling() -> None:
     assert {plain[0].feature} <= {"x", "x_bogus"}
     no_icl = sorted(features, key=lambda f: (scores[f].p_value, -scores[f].statistic))
     assert set(no_icl[:2]) == {"x", "x_bogus"}
-
-    def sampler(selected: tuple[str, ...]) -> Table:
-        calls.append(selected)
-        return _bogus_world(np.random.default_rng(len(calls)), 2000, set(selected))
 
     picks = rank_with_resampling(expert, nominal, features, discrete, sampler)
     order = [p.feature for p in picks]
@@ -134,16 +147,9 @@ def test_resampled_data_is_checked() -> None:
 
 
 def test_until_stops_the_rounds_once_its_features_are_picked() -> None:
-    rng = np.random.default_rng(3)
-    features = ["x", "x_bogus", "v", "w"]
-    discrete = dict.fromkeys(features, False)
-    expert = _bogus_world(rng, 2000, {"x", "v"})
-    nominal = _bogus_world(rng, 2000, set())
+    features, discrete, expert, nominal = _bogus_case(3)
     calls: list[tuple[str, ...]] = []
-
-    def sampler(selected: tuple[str, ...]) -> Table:
-        calls.append(selected)
-        return _bogus_world(np.random.default_rng(len(calls)), 2000, set(selected))
+    sampler = _recording_sampler(calls)
 
     picks = rank_with_resampling(expert, nominal, features, discrete, sampler, until=["v"])
     order = [p.feature for p in picks]
