@@ -292,7 +292,8 @@ class IclParams:
             rl_preset=pick("rl_preset"),
             keep_best=pick("keep_best"),
             mixture_cap=pick("mixture_cap"),
-            rl_overrides=self.rl_overrides or tuple(d.get("rl_overrides", ())),
+            # The family's PPO overrides first, the caller's on top (idempotent when resolved twice).
+            rl_overrides=tuple({**dict(d.get("rl_overrides", ())), **dict(self.rl_overrides)}.items()),
         )
 
     @property

@@ -93,6 +93,17 @@ def test_exact_lp_forward_step_and_settings(expert_steps: pl.DataFrame) -> None:
     assert (cart.iterations, cart.rl_epochs, cart.hinge) == (10, 300, "mean")
 
 
+def test_family_ppo_overrides_merge_under_the_callers() -> None:
+    from pipeline.constraints.driving_data import NOMINAL_PPO
+
+    highd = IclParams("iclpipe/HighDCarFollowing-v0", rl_overrides=(("lr", 5e-4),)).resolved()
+    assert dict(highd.rl_overrides) == {**NOMINAL_PPO, "lr": 5e-4}
+    assert highd.resolved().rl_overrides == highd.rl_overrides  # idempotent
+    assert (highd.iterations, highd.rl_epochs) == (6, 30)
+    thesis = IclParams("iclpipe/HighDCarFollowing-v0", settings="thesis").resolved()
+    assert (thesis.rl_overrides, thesis.iterations) == ((), 3)
+
+
 def test_nad_tolerance_stops_early(expert_steps: pl.DataFrame) -> None:
     result = learn_icl(replace(TINY, iterations=3, nad_tolerance=1e9), expert_steps)
     assert result.metrics["iterations"] == 1
