@@ -3,13 +3,31 @@
 from __future__ import annotations
 
 from pathlib import Path
+from typing import Any
 
+import numpy as np
 import pytest
 
 from pipeline.ingest.exid import ExiDIngestParams, ingest_exid
 from pipeline.ingest.highd import HighDIngestParams, ingest_highd
 from pipeline.ingest.synthetic_exid import ExiDSynthParams, synth_exid
 from pipeline.ingest.synthetic_highd import HighDSynthParams, synth_highd
+
+
+def assert_random_actions_stay_in_bounds(venv: Any, steps: int, limit: float, seed: int) -> None:
+    """Drive `venv` with uniform actions in [-limit, limit] (beyond the env's clip on purpose)
+    and check every observation lies in its finite single observation space."""
+    space = venv.single_observation_space
+    assert np.all(np.isfinite(space.low)) and np.all(np.isfinite(space.high))
+    obs, _ = venv.reset()
+    rng = np.random.default_rng(seed)
+    seen = [obs]
+    for _ in range(steps):
+        obs, *_ = venv.step(rng.uniform(-limit, limit, size=(venv.num_envs, 1)))
+        seen.append(obs)
+    every = np.concatenate(seen)
+    assert np.all(every >= space.low) and np.all(every <= space.high)
+
 
 HIGHD = HighDSynthParams(recordings=2, vehicles=20, seed=11)
 EXID = ExiDSynthParams(recordings=2, vehicles=20, seed=7)

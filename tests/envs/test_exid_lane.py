@@ -8,7 +8,11 @@ import gymnasium as gym
 import numpy as np
 import polars as pl
 import pytest
-from driving_stores import exid_store_fixture, highd_store_fixture  # noqa: F401
+from driving_stores import (  # noqa: F401
+    assert_random_actions_stay_in_bounds,
+    exid_store_fixture,
+    highd_store_fixture,
+)
 
 from pipeline.envs import exid_lane
 from pipeline.envs.exid_lane import ENV_ID, STATE_NAMES, exid_spec, make_exid, make_exid_batched
@@ -169,14 +173,5 @@ def test_registry_makes_it_from_a_store(exid_store: Path) -> None:
 
 def test_observations_lie_in_the_bounded_observation_space(exid_store: Path) -> None:
     venv = make_exid_batched(6, store=exid_store, seed=2)
-    space = venv.single_observation_space
-    assert np.all(np.isfinite(space.low)) and np.all(np.isfinite(space.high))
-    assert make_exid(store=exid_store).observation_space == space
-    obs, _ = venv.reset()
-    rng = np.random.default_rng(0)
-    seen = [obs]
-    for _ in range(400):
-        obs, *_ = venv.step(rng.uniform(-4.0, 4.0, size=(6, 1)))  # beyond the clip on purpose
-        seen.append(obs)
-    every = np.concatenate(seen)
-    assert np.all(every >= space.low) and np.all(every <= space.high)
+    assert make_exid(store=exid_store).observation_space == venv.single_observation_space
+    assert_random_actions_stay_in_bounds(venv, steps=400, limit=4.0, seed=0)

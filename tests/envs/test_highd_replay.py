@@ -8,7 +8,11 @@ import gymnasium as gym
 import numpy as np
 import polars as pl
 import pytest
-from driving_stores import exid_store_fixture, highd_store_fixture  # noqa: F401
+from driving_stores import (  # noqa: F401
+    assert_random_actions_stay_in_bounds,
+    exid_store_fixture,
+    highd_store_fixture,
+)
 
 from pipeline.envs import highd_replay
 from pipeline.envs.highd_replay import (
@@ -175,18 +179,9 @@ def test_a_crash_forfeits_the_progress_not_made(highd_store: Path) -> None:
 def test_observations_lie_in_the_bounded_observation_space(highd_store: Path) -> None:
     venv = make_highd_batched(8, store=highd_store, seed=3)
     env = make_highd(store=highd_store, seed=3)
-    space = venv.single_observation_space
-    assert np.all(np.isfinite(space.low)) and np.all(np.isfinite(space.high))
-    assert env.observation_space == space
+    assert env.observation_space == venv.single_observation_space
     assert venv.observation_space.shape == (8, len(STATE_NAMES))
-    obs, _ = venv.reset()
-    rng = np.random.default_rng(1)
-    seen = [obs]
-    for _ in range(600):
-        obs, *_ = venv.step(rng.uniform(-6.0, 6.0, size=(8, 1)))  # beyond the clip on purpose
-        seen.append(obs)
-    every = np.concatenate(seen)
-    assert np.all(every >= space.low) and np.all(every <= space.high)
+    assert_random_actions_stay_in_bounds(venv, steps=600, limit=6.0, seed=1)
 
 
 def test_vehicles_beyond_the_sensing_range_read_as_none_ahead(highd_store: Path) -> None:
