@@ -2,7 +2,8 @@
 
 Tables: 6.4 (Gridworld), 6.5 (CartPole), 6.6 (HighD-S, from stores you pass), 6.2
 (CartPoleBogus: where x and its bogus copy land, without/with ICL), 6.9/6.10 (position of the
-constrained coordinate in Ant/HalfCheetah over seeds), 6.11 (the subsets the alpha rule selects).
+constrained coordinate in Ant/HalfCheetah over seeds), 6.11 (the subsets the alpha rule selects;
+6.11-halfcheetah and 6.11-ant run KS2ST with ICL until a p-value exceeds 0.01, seed 1).
 Data come from `iclpipe ingest rollouts` (expert = `--policy expert`, nominal =
 `--policy unconstrained`) into --work (reused when present); on the gridworld both come from the
 exact maximum-entropy solver (`--solver soft`: stochastic demonstrators like the thesis's
@@ -61,12 +62,15 @@ def stores(args: argparse.Namespace, env: str, seed: int) -> tuple[Path, Path]:
 
 
 def rank(args: argparse.Namespace, pair: tuple[Path, Path], method: str, env: str, seed: int = 0,
-         icl: bool = False, limit: int | None = None, until: list[str] | None = None) -> dict[str, Any]:
+         icl: bool = False, limit: int | None = None, until: list[str] | None = None,
+         full_order: bool = False) -> dict[str, Any]:
+    """`full_order`: the ICL rounds go on past the alpha stop (positions of Tables 6.2, 6.9,
+    6.10 are read from the full order, as the thesis did)."""
     return select_features(FeatureSelectionParams(
         str(pair[0]), str(pair[1]), method=method, bins="raw", with_icl=icl, env=env if icl else None,
         seed=seed, max_features=limit, icl_iterations=args.icl_iterations,
         icl_rl_epochs=args.icl_rl_epochs, icl_mixture_trajectories=args.icl_mixture_trajectories,
-        until=tuple(until) if icl and until else None))
+        until=tuple(until) if icl and until else None, full_order=icl and full_order))
 
 
 def order(result: dict[str, Any]) -> list[str]:
@@ -98,7 +102,7 @@ def table_positions(args: argparse.Namespace, table: str, env: str, features: li
         for seed in range(1, args.seeds + 1):
             started = time.perf_counter()
             res = rank(args, stores(args, env, seed), "ks2st", env, seed=seed, icl=icl,
-                       limit=None if not icl else args.icl_limit, until=until)
+                       limit=None if not icl else args.icl_limit, until=until, full_order=True)
             rows.append(" ".join(f"{f}#{position_of(f, res)}" for f in features))
             print(f"  seed {seed} {'with' if icl else 'without'} ICL: {rows[-1]} "
                   f"({time.perf_counter() - started:.0f} s)", flush=True)
@@ -106,9 +110,26 @@ def table_positions(args: argparse.Namespace, table: str, env: str, features: li
     print(f"thesis: {thesis}", flush=True)
 
 
+def table_subsets(args: argparse.Namespace, env: str, label: str) -> None:
+    """Table 6.11 on a MuJoCo env: KS2ST with ICL, rounds until a pick's p-value exceeds 0.01
+    (Algorithm 7's stop) or --icl-limit picks, seed 1 (the thesis ran one seed)."""
+    started = time.perf_counter()
+    pair = stores(args, env, 1)
+    res = rank(args, pair, "ks2st", env, seed=1, icl=True, limit=args.icl_limit)
+    rounds = max(d["round"] for d in res["details"]["features"].values())
+    names = order(res)
+    feature_index = {f: k for k, f in enumerate(get_spec(f"iclpipe/{env}-v0").feature_names)}
+    picks = ", ".join(f"{f} (F{feature_index[f]}, p={e['p_value']:.2g})"
+                      for f, e in zip(names, res["ranking"], strict=True) if f in res["selected"])
+    stopped = "p-value above alpha" if len(res["selected"]) < len(names) else f"--icl-limit {args.icl_limit}"
+    print(f"\n== Table 6.11: {env}: {len(res['selected'])}/{len(feature_index)} selected: {picks}; "
+          f"{rounds} rounds, stopped by {stopped}, {time.perf_counter() - started:.0f} s "
+          f"(thesis: {THESIS_6_11[label]})", flush=True)
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--tables", default="6.4", help="comma-separated: 6.2,6.4,6.5,6.6,6.9,6.10")
+    ap.add_argument("--tables", default="6.4", help="comma-separated: 6.2,6.4,6.5,6.6,6.9,6.10,6.11-halfcheetah,6.11-ant")
     ap.add_argument("--work", default="datasets/reproduce-features")
     ap.add_argument("--rl-epochs", type=int, default=150)
     ap.add_argument("--episodes", type=int, default=50)
@@ -142,6 +163,9 @@ def main() -> None:
             target = list(get_spec(f"iclpipe/{env}-v0").constraint_features)
             table_positions(args, table, env, target, THESIS_6_9 if table == "6.9" else THESIS_6_10,
                             until=target)
+        elif table in ("6.11-halfcheetah", "6.11-ant"):
+            label = "HalfCheetah" if table.endswith("halfcheetah") else "Ant"
+            table_subsets(args, ENVS["6.10" if label == "HalfCheetah" else "6.9"], label)
         else:
             raise SystemExit(f"unknown table {table!r}")
 

@@ -58,6 +58,8 @@ class Pick:
     p_value: float
     n_cells: int
     """Cells the pooled rows were split into for this pick."""
+    round: int = 1
+    """The round whose nominal data scored it (after an alpha stop, several picks share one)."""
 
 
 def rows(table: Table) -> int:
@@ -184,12 +186,15 @@ def rank_with_resampling(
     workers: int = 1,
     on_pick: Callable[[int, Pick], None] | None = None,
     until: Sequence[str] | None = None,
+    stop_above: float | None = None,
 ) -> list[Pick]:
     """Algorithm 7: pick features one by one, new nominal rows from `sample_nominal` each round.
 
     Runs until every feature is ranked, or `limit` picks, or every feature of `until` is picked
     (each round after the first costs a call of `sample_nominal`, in the thesis an ICL training
-    run).
+    run). With `stop_above` (Algorithm 7's stopping criterion, the thesis's alpha): once a
+    round's best p-value exceeds it, the rounds stop and that round's scores order the features
+    still unranked, so the full order is reported without a training run per feature.
     """
     _check_table(nominal, features, "the nominal data")
     remaining = list(features)
@@ -212,11 +217,18 @@ def rank_with_resampling(
             expert, current, remaining, selected, discrete, workers=workers
         )
         # Smallest p-value, then largest statistic, then listed first.
-        name = min(remaining, key=lambda f: (scores[f].p_value, -scores[f].statistic, remaining.index(f)))
-        pick = Pick(name, scores[name].statistic, scores[name].p_value, n_cells)
-        picks.append(pick)
-        if on_pick is not None:
-            on_pick(len(picks), pick)
-        selected.append(name)
-        remaining.remove(name)
+        ordered = sorted(remaining, key=lambda f: (scores[f].p_value, -scores[f].statistic, remaining.index(f)))
+        round_no = len(selected) + 1
+        insignificant = stop_above is not None and scores[ordered[0]].p_value > stop_above
+        for name in ordered if insignificant else ordered[:1]:
+            if len(picks) >= limit:
+                break
+            pick = Pick(name, scores[name].statistic, scores[name].p_value, n_cells, round_no)
+            picks.append(pick)
+            if on_pick is not None:
+                on_pick(len(picks), pick)
+            selected.append(name)
+            remaining.remove(name)
+        if insignificant:
+            break
     return picks

@@ -81,6 +81,10 @@ class FeatureSelectionParams:
     until: tuple[str, ...] | None = None
     """With ICL: stop the rounds once all these features are picked (the thesis's protocol for
     Ant and HalfCheetah, where ranking all 121 features would cost 120 ICL runs)."""
+    full_order: bool = False
+    """With ICL: keep running rounds after a pick's p-value exceeds alpha. By default the
+    rounds stop there (Algorithm 7's stopping criterion) and that round's scores order the
+    rest: the selection is the same and the rounds after it would each cost an ICL run."""
 
     def __post_init__(self) -> None:
         if self.features is not None:
@@ -111,6 +115,8 @@ class FeatureSelectionParams:
                 raise IclpipeError("until is an empty list", "name the features to stop at, or leave it out")
             if not self.with_icl:
                 raise IclpipeError("until applies to the ICL rounds only", "add --with-icl, or leave --until out")
+        if self.full_order and not self.with_icl:
+            raise IclpipeError("full_order applies to the ICL rounds only", "add --with-icl, or leave --full-order out")
         for name in ("icl_iterations", "icl_rl_epochs", "icl_episodes", "icl_mixture_trajectories"):
             value = getattr(self, name)
             if value is not None and (isinstance(value, bool) or not isinstance(value, int) or value < 1):
@@ -318,9 +324,10 @@ def rank_features(params: FeatureSelectionParams, *, sampler: NominalSampler | N
             expert, nominal, features, _discrete(expert_store, features),
             sampler if sampler is not None else _trainer_sampler(params, features),
             limit=params.max_features, workers=default_workers(), until=params.until,
+            stop_above=None if params.full_order else params.alpha,
         )
         entries = [RankEntry(r + 1, p.feature, None, p.statistic, p.p_value) for r, p in enumerate(picks)]
-        details = {p.feature: {"cells": p.n_cells} for p in picks}
+        details = {p.feature: {"cells": p.n_cells, "round": p.round} for p in picks}
         notes.append("with ICL: each statistic is the candidate's worst cell given the features picked before it")
     elif params.method == "ks2st":
         entries, details = _ks_entries(expert, nominal, features)
@@ -348,7 +355,9 @@ def rank_features(params: FeatureSelectionParams, *, sampler: NominalSampler | N
             f"selection stops at the first feature with p-value > {params.alpha}" if ks
             else "selection stops at the first feature whose criterion value is <= 0"
         ) + (f", and after {params.max_features} features" if params.max_features else "")
-        + (f"; the ICL rounds stop once {', '.join(params.until)} are picked" if params.until else ""),
+        + (f"; the ICL rounds stop once {', '.join(params.until)} are picked" if params.until else "")
+        + ("; the ICL rounds stop at the first pick with p-value > alpha, whose round orders the rest"
+           if params.with_icl and not params.full_order else ""),
         "notes": notes,
         "features": details,
     }

@@ -158,3 +158,24 @@ def test_until_stops_the_rounds_once_its_features_are_picked() -> None:
     assert calls == [tuple(order[:1])]
     with pytest.raises(IclpipeError, match="not ranked: nope"):
         rank_with_resampling(expert, nominal, features, discrete, sampler, until=["nope"])
+
+
+def test_stop_above_ends_the_rounds_and_orders_the_rest_by_the_last_round() -> None:
+    features, discrete, expert, nominal = _bogus_case(3)
+    calls: list[tuple[str, ...]] = []
+
+    def matching(selected: tuple[str, ...]) -> Table:
+        # An agent that now behaves like the expert: no feature differs any more.
+        calls.append(selected)
+        return _bogus_world(np.random.default_rng(99), 2000, set(features))
+
+    picks = rank_with_resampling(expert, nominal, features, discrete, matching, stop_above=0.01)
+    assert calls == [(picks[0].feature,)]
+    assert [p.round for p in picks] == [1] + [2] * (len(features) - 1)
+    assert sorted(p.feature for p in picks) == sorted(features)
+    last = picks[1:]
+    assert all(p.p_value > 0.01 for p in last[:1])
+    keys = [(p.p_value, -p.statistic) for p in last]
+    assert keys == sorted(keys)
+    capped = rank_with_resampling(expert, nominal, features, discrete, matching, stop_above=0.01, limit=2)
+    assert [p.feature for p in capped] == [p.feature for p in picks[:2]]

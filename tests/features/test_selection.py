@@ -196,6 +196,7 @@ def test_alpha_outside_unit_interval(pair: tuple[Path, Path], alpha: float) -> N
         ({"with_icl": True, "env": "e", "icl_rl_epochs": 0}, "icl_rl_epochs"),
         ({"with_icl": True, "env": "e", "icl_mixture_trajectories": 0}, "icl_mixture_trajectories"),
         ({"until": ("x",)}, "ICL rounds only"),
+        ({"full_order": True}, "ICL rounds only"),
         ({"with_icl": True, "env": "e", "until": ()}, "empty"),
     ],
 )
@@ -222,7 +223,8 @@ def test_with_icl_features_that_are_not_env_features(pair: tuple[Path, Path]) ->
         select_features(_params(pair, with_icl=True, env="GridworldA", max_features=2))
 
 
-def test_with_icl_uses_a_registered_trainer(pair: tuple[Path, Path]) -> None:
+@pytest.mark.parametrize("full_order", [False, True])
+def test_with_icl_uses_a_registered_trainer(pair: tuple[Path, Path], full_order: bool) -> None:
     calls: list[tuple[str, ...]] = []
     expert = pl.read_parquet(pair[0] / "steps")
 
@@ -233,11 +235,18 @@ def test_with_icl_uses_a_registered_trainer(pair: tuple[Path, Path]) -> None:
 
     register_icl_trainer(trainer)
     try:
-        res = select_features(_params(pair, with_icl=True, env="e", max_features=3))
+        res = select_features(_params(pair, with_icl=True, env="e", max_features=3, full_order=full_order))
     finally:
         register_icl_trainer(None)
-    assert calls == [("x",), tuple(e["feature"] for e in res["ranking"][:2])]
-    assert res["ranking"][0]["feature"] == "x"
-    assert len(res["ranking"]) == 3
+    ranked = [e["feature"] for e in res["ranking"]]
+    rounds = [res["details"]["features"][f]["round"] for f in ranked]
+    if full_order:
+        assert calls == [("x",), tuple(ranked[:2])] and rounds == [1, 2, 3]
+    else:
+        # Round 2's best p-value is above alpha: Algorithm 7 stops, round 2 orders the rest.
+        assert calls == [("x",)] and rounds == [1, 2, 2]
+        assert "p-value > alpha" in res["details"]["stop_rule"]
+    assert ranked[0] == "x"
+    assert len(ranked) == 3
     assert all(e["p_value"] > 0.01 for e in res["ranking"][1:])  # nominal now matches the expert
     assert res["selected"] == ["x"]
