@@ -19,6 +19,10 @@ Checks, each printed with its numbers and PASS/FAIL:
    (nominal, `driving_data.NOMINAL_PPO`) on x, y, speed, acceleration, gap_front,
    action_acceleration; speed, acceleration and gap_front must rank before x and y.
 4. (not run unless --with-ipcl) IPCL on highD with delta 0.5 and 0.9: implied time gaps.
+5. (not run unless --with-icl-selection) KS2ST with ICL on check 3's stores: HighD-S with
+   every feature ranked by its own round (Table 6.6's with-ICL row), and every env feature
+   with the alpha 0.01 stop (Table 6.11's HighD row); --icl-iterations x --icl-rl-epochs per
+   round, --icl-episodes rollouts of each round's agent on the nominal store's egos.
 
 Each learning run uses 60 of the store's usable egos or lane changes (the thesis's experts had
 50 trajectories) and fits the flow for 5 epochs. The default budget keeps a run to a few CPU
@@ -187,29 +191,84 @@ def check_exid(work: Path, seed: int, budget: dict[str, Any]) -> tuple[bool, dic
     return ok, m
 
 
+def _selection_stores(
+    work: Path, time_gap: float, seed: int, rl_epochs: int, *, reuse: bool
+) -> tuple[Path, Path, dict[str, Any]]:
+    """Expert (recorded drivers replayed) and nominal (unconstrained PPO) stores of every env
+    feature; with `reuse`, ones an earlier run of the same settings left in `work`."""
+    store = _highd_store(work, time_gap, DATA_SEED)
+    tag = f"T{time_gap:g}-s{seed}-e{rl_epochs}"
+    expert, nominal = work / f"highd_s_expert-{tag}", work / f"highd_s_nominal-{tag}"
+    if not (reuse and expert.exists()):
+        driving_rollouts(
+            DrivingRolloutsParams(
+                store=str(store), policy="replay", episodes=KS_EPISODES, seed=seed
+            ),
+            expert,
+            force=True,
+        )
+    if not (reuse and nominal.exists()):
+        driving_rollouts(
+            DrivingRolloutsParams(
+                store=str(store),
+                policy="unconstrained",
+                episodes=KS_EPISODES,
+                seed=seed,
+                rl_epochs=rl_epochs,
+            ),
+            nominal,
+            force=True,
+        )
+    from pipeline.store import Store
+
+    return expert, nominal, Store(nominal).info.provenance["parameters"]["training"]
+
+
+def _ranked(result: dict[str, Any]) -> str:
+    return ", ".join(
+        f"{e['feature']} (D={e['statistic']:.3f}, p={e['p_value']:.2g})" for e in result["ranking"]
+    )
+
+
+def check_selection_with_icl(
+    work: Path, time_gap: float, seed: int, rl_epochs: int, icl: dict[str, int]
+) -> dict[str, Any]:
+    """Table 6.6's with-ICL row (HighD-S, every feature ranked by its own round) and Table
+    6.11's HighD row (every env feature, rounds until a p-value exceeds 0.01 or `limit`)."""
+    expert, nominal, _ = _selection_stores(work, time_gap, seed, rl_epochs, reuse=True)
+    out: dict[str, Any] = {}
+    common = dict(
+        expert=str(expert), nominal=str(nominal), with_icl=True, env="HighDCarFollowing",
+        seed=seed, icl_iterations=icl["iterations"], icl_rl_epochs=icl["rl_epochs"],
+        icl_episodes=icl["episodes"],
+    )
+    for name, extra in (
+        ("highd_s", {"features": HIGHD_S, "full_order": True}),
+        ("highd", {"max_features": icl["limit"]}),
+    ):
+        t0 = time.perf_counter()
+        result = select_features(FeatureSelectionParams(**common, **extra))  # type: ignore[arg-type]
+        seconds = time.perf_counter() - t0
+        rounds = max(d["round"] for d in result["details"]["features"].values())
+        if name == "highd_s":
+            print(f"[HighD-S KS2ST with ICL] {_ranked(result)}; {rounds} rounds, {seconds:.0f} s "
+                  "(thesis: speed, acc., gap, x, y)", flush=True)
+        else:
+            n = len(result["ranking"]) if result["ranking"] else 0
+            print(f"[HighD KS2ST with ICL, alpha 0.01] selected {len(result['selected'])}/"
+                  f"{n}: {', '.join(result['selected'])}; order {_ranked(result)}; {rounds} "
+                  f"rounds, {seconds:.0f} s (thesis Table 6.11: 7/16, gap, a_t+1, y, speed, x, "
+                  "gap-parsed, a_t)", flush=True)
+        out[name] = {"ranking": result["ranking"], "selected": result["selected"],
+                     "rounds": rounds, "seconds": round(seconds, 1)}
+    return out
+
+
 def check_highd_s(
     work: Path, time_gap: float, seed: int, rl_epochs: int
 ) -> tuple[bool, dict[str, Any]]:
-    store = _highd_store(work, time_gap, DATA_SEED)
     t0 = time.perf_counter()
-    expert, nominal = work / "highd_s_expert", work / "highd_s_nominal"
-    driving_rollouts(
-        DrivingRolloutsParams(store=str(store), policy="replay", episodes=KS_EPISODES, seed=seed),
-        expert,
-        force=True,
-    )
-    info = driving_rollouts(
-        DrivingRolloutsParams(
-            store=str(store),
-            policy="unconstrained",
-            episodes=KS_EPISODES,
-            seed=seed,
-            rl_epochs=rl_epochs,
-        ),
-        nominal,
-        force=True,
-    )
-    training = info.provenance["parameters"]["training"]
+    expert, nominal, training = _selection_stores(work, time_gap, seed, rl_epochs, reuse=False)
     result = select_features(
         FeatureSelectionParams(expert=str(expert), nominal=str(nominal), features=HIGHD_S)
     )
@@ -262,6 +321,15 @@ def main() -> int:
     parser.add_argument("--skip", default="", help="comma-separated: highd,exid,highd_s")
     parser.add_argument("--with-ipcl", action="store_true", help="also run IPCL on highD")
     parser.add_argument(
+        "--with-icl-selection",
+        action="store_true",
+        help="also KS2ST with ICL on HighD-S (Table 6.6) and full HighD (Table 6.11)",
+    )
+    parser.add_argument("--icl-iterations", type=int, default=2, help="ICL iterations per round")
+    parser.add_argument("--icl-rl-epochs", type=int, default=20, help="PPO epochs per iteration")
+    parser.add_argument("--icl-episodes", type=int, default=60, help="rollouts per round")
+    parser.add_argument("--icl-limit", type=int, default=10, help="full HighD: at most K picks")
+    parser.add_argument(
         "--thesis-budget",
         action="store_true",
         help="the learn stage's default (thesis) iterations and epochs",
@@ -284,6 +352,12 @@ def main() -> int:
     if "highd_s" not in skip:
         passed["highd_s_ranking"], results["highd_s"] = check_highd_s(
             args.work, args.time_gap, args.seed, args.nominal_epochs
+        )
+    if args.with_icl_selection:
+        icl = {"iterations": args.icl_iterations, "rl_epochs": args.icl_rl_epochs,
+               "episodes": args.icl_episodes, "limit": args.icl_limit}
+        results["selection_with_icl"] = check_selection_with_icl(
+            args.work, args.time_gap, args.seed, args.nominal_epochs, icl
         )
     if args.with_ipcl:
         results["ipcl"] = run_ipcl(args.work, args.time_gap, args.seed, budget["highd"])

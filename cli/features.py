@@ -72,6 +72,7 @@ def select_features_cmd(
     env: Annotated[str | None, typer.Option("--env", help="Environment the ICL rounds train in (with --with-icl).")] = None,
     max_features: Annotated[int | None, typer.Option("--max-features", help="Select at most K features (with ICL: run at most K rounds).")] = None,
     until: Annotated[str | None, typer.Option("--until", help="With --with-icl: comma-separated features; stop the rounds once all of them are picked.")] = None,
+    env_store: Annotated[Path | None, typer.Option("--env-store", help="With --with-icl on a driving env: the highD/exiD store the env is built from [default: the one the expert store was driven in].")] = None,
     full_order: Annotated[bool, typer.Option("--full-order", help="With --with-icl: keep running rounds after a p-value exceeds alpha [default: stop there; that round's scores order the rest].")] = False,
     seed: Annotated[int, typer.Option("--seed", help="Seed of the ICL rounds.")] = 0,
     icl_iterations: Annotated[int | None, typer.Option("--icl-iterations", help="With --with-icl: ICL iterations per round [default: the env family's thesis setting].")] = None,
@@ -102,6 +103,7 @@ def select_features_cmd(
         icl_episodes=icl_episodes,
         icl_mixture_trajectories=icl_mixture_trajectories,
         until=None if until is None else tuple(f.strip() for f in until.split(",") if f.strip()),
+        env_store=None if env_store is None else str(env_store),
         full_order=full_order,
     )
     result = select_features(params, out, force=force)

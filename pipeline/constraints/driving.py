@@ -141,7 +141,15 @@ def prepare_driving_expert(
         if max_episodes < egos.size:
             rng = np.random.default_rng(seed)
             egos = np.sort(rng.choice(egos, size=max_episodes, replace=False))
-    store = Store(store_path)
+    steps = filled_steps(spec, Store(store_path), features, [int(e) for e in egos])
+    return (("store", str(Path(store_path))),), steps
+
+
+def filled_steps(
+    spec: Any, store: Any, features: Sequence[str], episodes: list[int] | None = None
+) -> pl.DataFrame:
+    """episode, step and `features` of a driving store (all episodes, or `episodes`), sorted,
+    absent values filled as the env's observations fill them, booleans as 0/1 floats."""
     have = set(store.info.step_columns())
     missing = [f for f in features if f not in have]
     if missing:
@@ -155,15 +163,12 @@ def prepare_driving_expert(
         else []
     )
     cols = list(dict.fromkeys(["episode", "step", *features, *extra]))
-    steps = (
-        store.scan_steps(episodes=[int(e) for e in egos], columns=cols)
-        .sort("episode", "step")
-        .collect()
-    )
+    steps = store.scan_steps(episodes=episodes, columns=cols).sort("episode", "step").collect()
     steps = fill_absent(spec.family, steps).select(
         list(dict.fromkeys(["episode", "step", *features]))
     )
-    return (("store", str(Path(store_path))),), steps
+    flags = [c for c in features if steps.schema[c] == pl.Boolean]
+    return steps.with_columns([pl.col(c).cast(pl.Float64) for c in flags]) if flags else steps
 
 
 # --- reading a learned constraint -----------------------------------------------------------

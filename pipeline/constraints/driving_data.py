@@ -180,6 +180,55 @@ def _policy(
     return (lambda obs, t: sample(obs, np.full(len(obs), t))), settings
 
 
+def episode_steps(spec: Any, data: dict[str, np.ndarray], i: int) -> pl.DataFrame:
+    """Episode i of `_drive`'s output as store rows: episode, step, t, every state and action
+    feature, reward and the end flags; absent values null, as ingest writes them."""
+    states = [f for f in spec.features if f.role == "state"]
+    acts = [f for f in spec.features if f.role == "action"]
+    n = int(data["live"][i].sum())
+    frame: dict[str, Any] = {
+        "episode": np.full(n, i, dtype=np.int64),
+        "step": np.arange(n, dtype=np.int64),
+        "t": np.arange(n) * float(spec.dt),
+    }
+    for k, f in enumerate(states):
+        frame[f.name] = data["obs"][i, :n, k]
+    for k, f in enumerate(acts):
+        frame[f.name] = data["act"][i, :n, k].astype(np.float64)
+    frame["reward"] = data["rew"][i, :n].astype(np.float64)
+    frame["terminated"] = data["term"][i, :n].astype(bool)
+    frame["truncated"] = data["trunc"][i, :n].astype(bool)
+    steps = pl.DataFrame(frame).with_columns(
+        [pl.col(c.name).cast(pl.Int64) for c in states if c.dtype == "int64"]
+        + [(pl.col(c.name) != 0) for c in states if c.dtype == "bool"]
+    )
+    # Placeholders (gap 200 m where no vehicle is ahead) become nulls, as in ingest.
+    return steps.with_columns(
+        [
+            pl.when(pl.col(f.absent_unless)).then(pl.col(f.name)).otherwise(None).alias(f.name)
+            for f in states
+            if f.absent_unless is not None
+        ]
+    )
+
+
+def policy_rollouts(
+    spec: Any, store: str, egos: np.ndarray, act: Callable[..., np.ndarray], seed: int
+) -> pl.DataFrame:
+    """Every live step of one episode per ego driven by act(obs, t), as store rows."""
+    data = _drive(spec, store, egos, act, seed)
+    return pl.concat([episode_steps(spec, data, i) for i in range(len(data["live"]))])
+
+
+def rollout_egos(spec: Any, nominal_info: Any, store: str, count: int, seed: int) -> np.ndarray:
+    """The egos a nominal store drove (from its provenance), else `count` usable ones."""
+    training = nominal_info.provenance.get("parameters", {}).get("training") or {}
+    egos = training.get("episodes")
+    if isinstance(egos, list) and egos:
+        return np.asarray(egos, dtype=np.int64)
+    return _egos(spec, store, count, seed)
+
+
 def driving_rollouts(params: DrivingRolloutsParams, out: Path, *, force: bool = False) -> Any:
     """Write the chosen policy's trajectories in the driving env as a trajectory store."""
     from pipeline.envs.registry import get_spec, resolve_env_id
@@ -198,40 +247,11 @@ def driving_rollouts(params: DrivingRolloutsParams, out: Path, *, force: bool = 
     act, settings = _policy(spec, params, chosen)
     data = _drive(spec, params.store, chosen, act, params.seed)
     settings["episodes"] = [int(e) for e in chosen]
-    states = [f for f in spec.features if f.role == "state"]
-    acts = [f for f in spec.features if f.role == "action"]
-    dt = float(spec.dt)
 
     def batches() -> Any:
         for i in range(len(data["live"])):
             n = int(data["live"][i].sum())
-            frame: dict[str, Any] = {
-                "episode": np.full(n, i, dtype=np.int64),
-                "step": np.arange(n, dtype=np.int64),
-                "t": np.arange(n) * dt,
-            }
-            for k, f in enumerate(states):
-                frame[f.name] = data["obs"][i, :n, k]
-            for k, f in enumerate(acts):
-                frame[f.name] = data["act"][i, :n, k].astype(np.float64)
-            frame["reward"] = data["rew"][i, :n].astype(np.float64)
-            frame["terminated"] = data["term"][i, :n].astype(bool)
-            frame["truncated"] = data["trunc"][i, :n].astype(bool)
-            steps = pl.DataFrame(frame).with_columns(
-                [pl.col(c.name).cast(pl.Int64) for c in states if c.dtype == "int64"]
-                + [(pl.col(c.name) != 0) for c in states if c.dtype == "bool"]
-            )
-            # Placeholders (gap 200 m where no vehicle is ahead) become nulls, as in ingest.
-            steps = steps.with_columns(
-                [
-                    pl.when(pl.col(f.absent_unless))
-                    .then(pl.col(f.name))
-                    .otherwise(None)
-                    .alias(f.name)
-                    for f in states
-                    if f.absent_unless is not None
-                ]
-            )
+            steps = episode_steps(spec, data, i)
             outcome = "terminated" if bool(data["term"][i, :n].any()) else "truncated"
             yield StoreBatch(
                 steps,

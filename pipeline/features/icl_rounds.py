@@ -17,6 +17,13 @@ expert with the same kind of demonstrator as the first: when the nominal store w
 by the exact maximum-entropy solver (`ingest rollouts --solver soft`), ICL's forward step is the
 same solver, with the same temperature and step penalty, under the learned constraint;
 otherwise it is ICL's default for the env.
+
+On the driving envs (HighDCarFollowing, ExiDLaneChange) the env is built from a highD/exiD
+store, `env_store` (default: the store the expert's rollouts were driven in, from the expert
+store's provenance). The expert store holds the recorded drivers' replays
+(`pipeline.constraints.driving_data`), read with absent values filled as the env fills them;
+each round's agent drives the same egos as the nominal store's agent, and its rows are written
+as that store writes them (absent values null).
 """
 
 from __future__ import annotations
@@ -80,10 +87,61 @@ def _round_settings(params: FeatureSelectionParams) -> dict[str, Any]:
     return {"mixture_trajectories": params.icl_mixture_trajectories}
 
 
+def env_store(params: FeatureSelectionParams) -> str:
+    """The highD/exiD store a driving env is built from for the rounds (see above)."""
+    from pipeline.store import Store
+
+    if params.env_store:
+        return str(params.env_store)
+    source = Store(params.expert).info.provenance.get("parameters", {}).get("store")
+    if not source:
+        raise IclpipeError(
+            f"the expert store {params.expert} does not say which highD/exiD store its "
+            f"rollouts were driven in, and {params.env} is built from one",
+            "pass --env-store with the store made by `iclpipe ingest highd|exid`",
+        )
+    return str(source)
+
+
+def _driving_round(params: FeatureSelectionParams, spec: EnvSpec, selected: tuple[str, ...],
+                   round_seed: int) -> pl.DataFrame:
+    import torch
+
+    from pipeline.constraints.driving import filled_steps
+    from pipeline.constraints.driving_data import policy_rollouts, rollout_egos
+    from pipeline.constraints.icl import IclParams, learn_icl
+    from pipeline.store import Store
+
+    source = env_store(params)
+    steps = filled_steps(spec, Store(params.expert), selected)
+    result = learn_icl(
+        IclParams(
+            spec.id,
+            seed=round_seed,
+            features=tuple(selected),
+            iterations=params.icl_iterations,
+            rl_epochs=params.icl_rl_epochs,
+            snapshot_every=params.icl_rl_epochs,
+            env_kwargs=(("store", source),),
+            **_round_settings(params),
+        ),
+        steps,
+    )
+    nominal = Store(params.nominal).info
+    egos = rollout_egos(spec, nominal, source, params.icl_episodes or nominal.episodes, round_seed)
+    if params.icl_episodes:
+        egos = egos[: params.icl_episodes]
+    sample = result.policy.act_fn(torch.Generator().manual_seed(round_seed), clip=True)
+    frame = policy_rollouts(spec, source, egos,
+                            lambda obs, t: sample(obs, np.full(len(obs), t)), round_seed)
+    return frame.select(["episode", "step", *spec.feature_names])
+
+
 def icl_nominal_rollouts(params: FeatureSelectionParams, selected: tuple[str, ...]) -> pl.DataFrame:
     """ICL on `selected` as the constraint's inputs, then rollouts of its final policy."""
     import torch
 
+    from pipeline.constraints.driving import is_driving
     from pipeline.constraints.icl import IclParams, learn_icl
     from pipeline.envs.registry import get_spec, make_batched, resolve_env_id
     from pipeline.rl.buffers import collect_episodes
@@ -99,9 +157,11 @@ def icl_nominal_rollouts(params: FeatureSelectionParams, selected: tuple[str, ..
             "use them as constraint inputs",
             f"rank only features of {spec.id} ({', '.join(spec.feature_names)}) with --features",
         )
+    round_seed = params.seed * 1000 + len(selected)
+    if is_driving(spec):
+        return _driving_round(params, spec, selected, round_seed)
     expert = Store(params.expert)
     steps = expert.steps(columns=["episode", "step", *selected])
-    round_seed = params.seed * 1000 + len(selected)
     result = learn_icl(
         IclParams(
             spec.id,

@@ -81,6 +81,9 @@ class FeatureSelectionParams:
     until: tuple[str, ...] | None = None
     """With ICL: stop the rounds once all these features are picked (the thesis's protocol for
     Ant and HalfCheetah, where ranking all 121 features would cost 120 ICL runs)."""
+    env_store: str | None = field(default=None, metadata={"input": True})
+    """Driving envs: the highD/exiD store the rounds' env is built from (None: the one the
+    expert store's rollouts were driven in, from its provenance)."""
     full_order: bool = False
     """With ICL: keep running rounds after a pick's p-value exceeds alpha. By default the
     rounds stop there (Algorithm 7's stopping criterion) and that round's scores order the

@@ -309,3 +309,28 @@ def test_unconstrained_nominal_records_executed_actions(highd_store: Path, tmp_p
     assert training["trainer"] == "ppo-unconstrained" and training["activation"] == "tanh"
     a = Store(tmp_path / "nom").steps(columns=["action_acceleration"])["action_acceleration"]
     assert a.min() >= -5.0 and a.max() <= 5.0
+
+
+def test_feature_selection_with_icl_on_highd(highd_store: Path, tmp_path: Path) -> None:
+    """KS2ST with ICL on the HighD env: the rounds train ICL in the env built from the store
+    the expert was replayed in, and drive the nominal store's egos."""
+    from pipeline.features.selection import FeatureSelectionParams, select_features
+
+    expert, nominal = tmp_path / "replay", tmp_path / "random"
+    driving_rollouts(DrivingRolloutsParams(store=str(highd_store), policy="replay", episodes=3, seed=1), expert)
+    driving_rollouts(DrivingRolloutsParams(store=str(highd_store), policy="random", episodes=3, seed=1), nominal)
+    params = dict(expert=str(expert), nominal=str(nominal), with_icl=True, env="HighDCarFollowing",
+                  features=("speed", "gap_front", "has_front", "action_acceleration"), max_features=2,
+                  icl_iterations=1, icl_rl_epochs=1, icl_mixture_trajectories=2, full_order=True)
+    res = select_features(FeatureSelectionParams(**params))  # type: ignore[arg-type]
+    ranked = [e["feature"] for e in res["ranking"]]
+    assert len(ranked) == 2 and res["details"]["features"][ranked[1]]["round"] == 2
+    again = select_features(FeatureSelectionParams(**params, env_store=str(highd_store)))  # type: ignore[arg-type]
+    assert again["ranking"] == res["ranking"]  # the default env store is the replay's source
+    # An expert store that does not name its source needs --env-store.
+    bare = tmp_path / "bare"
+    src = Store(expert)
+    write_store(bare, StoreBatch(src.steps(), src.episodes()), features=list(src.info.features),
+                provenance={"source_kind": "rollouts", "inputs": [], "parameters": {}})
+    with pytest.raises(IclpipeError, match="--env-store"):
+        select_features(FeatureSelectionParams(**{**params, "expert": str(bare)}))  # type: ignore[arg-type]
