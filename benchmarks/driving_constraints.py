@@ -82,12 +82,20 @@ KS_EPISODES = 200
 """Egos driven for each HighD-S store (expert replay and nominal agent)."""
 
 
-def _highd_store(work: Path, time_gap: float, seed: int) -> Path:
-    store = work / f"highd_T{time_gap:g}"
+def _highd_store(
+    work: Path, time_gap: float, seed: int, truck_speed: float | None = None
+) -> Path:
+    """Synthetic highD store; `truck_speed`: trucks' mean desired speed (sd 1 m/s) instead of
+    the synthesizer's 24 +- 1.5 m/s."""
+    tag = f"highd_T{time_gap:g}" + ("" if truck_speed is None else f"_truck{truck_speed:g}")
+    store = work / tag
     if not store.exists():
-        raw = work / f"highd_T{time_gap:g}_raw"
+        raw = work / f"{tag}_raw"
+        trucks = {} if truck_speed is None else {"truck_speed": (truck_speed, 1.0)}
         synth_highd(
-            HighDSynthParams(recordings=2, vehicles=150, seed=seed, time_gap=time_gap, flow=2.0),
+            HighDSynthParams(
+                recordings=2, vehicles=150, seed=seed, time_gap=time_gap, flow=2.0, **trucks
+            ),
             raw,
             force=True,
         )
@@ -134,10 +142,10 @@ def _s(x: float | None, unit: str = " s") -> str:
 
 
 def check_highd(
-    work: Path, time_gap: float, seed: int, budget: dict[str, Any]
+    work: Path, time_gap: float, seed: int, budget: dict[str, Any], truck_speed: float | None
 ) -> tuple[bool, dict[str, Any]]:
-    store = _highd_store(work, time_gap, DATA_SEED)
-    m = _learn(store, "HighDCarFollowing", work / f"run_highd_icl_T{time_gap:g}", seed, budget)
+    store = _highd_store(work, time_gap, DATA_SEED, truck_speed)
+    m = _learn(store, "HighDCarFollowing", work / f"run_{store.name}_icl", seed, budget)
     gaps, ceiling = m["implied_time_gap"], m["time_gap_ceiling"]
     errors: dict[str, float | None] = {
         v: None if t is None else abs(t - time_gap) / time_gap for v, t in gaps.items()
@@ -318,6 +326,10 @@ def main() -> int:
     parser.add_argument("--work", type=Path, default=Path("/tmp/iclpipe-driving-bench"))
     parser.add_argument("--time-gap", type=float, default=1.5)
     parser.add_argument("--seed", type=int, default=1)
+    parser.add_argument(
+        "--truck-speed", type=float, default=None,
+        help="check 1: trucks' mean desired speed (m/s) [default: the synthesizer's 24]",
+    )
     parser.add_argument("--skip", default="", help="comma-separated: highd,exid,highd_s")
     parser.add_argument("--with-ipcl", action="store_true", help="also run IPCL on highD")
     parser.add_argument(
@@ -345,7 +357,7 @@ def main() -> int:
     passed: dict[str, bool] = {}
     if "highd" not in skip:
         passed["highd_time_gap"], results["highd"] = check_highd(
-            args.work, args.time_gap, args.seed, budget["highd"]
+            args.work, args.time_gap, args.seed, budget["highd"], args.truck_speed
         )
     if "exid" not in skip:
         passed["exid_quadrants"], results["exid"] = check_exid(args.work, args.seed, budget["exid"])

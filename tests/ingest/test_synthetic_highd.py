@@ -5,8 +5,10 @@ from pathlib import Path
 
 import numpy as np
 import polars as pl
+import pytest
 from driving_data import HIGHD, highd_dir_fixture  # noqa: F401
 
+from pipeline.errors import IclpipeError
 from pipeline.ingest.synthetic_highd import (
     RECORDING_META_COLUMNS,
     TRACKS_COLUMNS,
@@ -147,6 +149,17 @@ def test_driver_time_gap_is_recorded(tmp_path: Path) -> None:
     drivers = pl.read_csv(tmp_path / "r" / "01_drivers.csv")
     assert drivers.height == 8 and (drivers["T"] == 1.2).all()
     assert "time_gap" in (tmp_path / "r" / "synthetic.json").read_text()
+
+
+def test_truck_speed_sets_the_trucks_desired_speed(tmp_path: Path) -> None:
+    p = HighDSynthParams(recordings=1, vehicles=40, seed=2, truck_share=0.5, truck_speed=(20.0, 0.0))
+    synth_highd(p, tmp_path / "r")
+    drivers = pl.read_csv(tmp_path / "r" / "01_drivers.csv")
+    trucks = drivers.filter(pl.col("class") == "Truck")
+    assert trucks.height > 5 and (trucks["v0"] == 20.0).all()
+    assert (drivers.filter(pl.col("class") == "Car")["v0"] != 20.0).all()
+    with pytest.raises(IclpipeError, match="truck_speed"):
+        HighDSynthParams(truck_speed=(-1.0, 1.0))
 
 
 def test_same_seed_same_bytes(tmp_path: Path) -> None:
