@@ -80,7 +80,9 @@ def order(result: dict[str, Any]) -> list[str]:
 def table_ranking(args: argparse.Namespace, table: str, pair: tuple[Path, Path], env: str) -> None:
     print(f"\n== Table {table}: {env} feature ranking (ours | thesis)")
     for method in ("cife", "disr", "cmim", "mrmr", "ks2st", "ks2st+icl"):
-        res = rank(args, pair, "ks2st" if method.startswith("ks") else method, env, icl=method.endswith("icl"))
+        # The thesis lists every feature with ICL too: every round runs (--full-order).
+        res = rank(args, pair, "ks2st" if method.startswith("ks") else method, env,
+                   icl=method.endswith("icl"), full_order=True)
         print(f"{method:10s} {', '.join(order(res)):45s} | {THESIS[table][method]}")
         if method.endswith("icl"):
             print(f"{'':10s} selected at alpha 0.01: {', '.join(res['selected'])}   (Table 6.11: "
