@@ -82,23 +82,31 @@ KS_EPISODES = 200
 """Egos driven for each HighD-S store (expert replay and nominal agent)."""
 
 
-def _highd_store(
-    work: Path, time_gap: float, seed: int, truck_speed: float | None = None
-) -> Path:
-    """Synthetic highD store; `truck_speed`: trucks' mean desired speed (sd 1 m/s) instead of
-    the synthesizer's 24 +- 1.5 m/s."""
-    tag = f"highd_T{time_gap:g}" + ("" if truck_speed is None else f"_truck{truck_speed:g}")
+def _highd_store(work: Path, time_gap: float, seed: int, congested: bool = False) -> Path:
+    """Synthetic highD store: two free-flowing recordings, and with `congested` a third whose
+    cars want 21 +- 1.5 m/s and trucks 20 +- 1 m/s (dense, slow traffic)."""
+    tag = f"highd_T{time_gap:g}" + ("_congested" if congested else "")
     store = work / tag
     if not store.exists():
         raw = work / f"{tag}_raw"
-        trucks = {} if truck_speed is None else {"truck_speed": (truck_speed, 1.0)}
-        synth_highd(
-            HighDSynthParams(
-                recordings=2, vehicles=150, seed=seed, time_gap=time_gap, flow=2.0, **trucks
-            ),
-            raw,
-            force=True,
-        )
+        base = dict(vehicles=150, seed=seed, time_gap=time_gap, flow=2.0)
+        if not congested:
+            synth_highd(HighDSynthParams(recordings=2, **base), raw, force=True)  # type: ignore[arg-type]
+        else:
+            parts = [
+                (raw / "free", HighDSynthParams(recordings=2, **base)),  # type: ignore[arg-type]
+                (raw / "slow", HighDSynthParams(  # type: ignore[arg-type]
+                    recordings=1, first_recording=3, car_speed=(21.0, 1.5),
+                    truck_speed=(20.0, 1.0), **base)),
+            ]
+            for folder, params in parts:
+                synth_highd(params, folder, force=True)
+            data = raw / "data"
+            data.mkdir(exist_ok=True)
+            for folder, _ in parts:
+                for f in folder.glob("[0-9][0-9]_*.csv"):
+                    (data / f.name).write_bytes(f.read_bytes())
+            raw = data
         ingest_highd(HighDIngestParams(data_dir=str(raw)), store)
     return store
 
@@ -142,9 +150,9 @@ def _s(x: float | None, unit: str = " s") -> str:
 
 
 def check_highd(
-    work: Path, time_gap: float, seed: int, budget: dict[str, Any], truck_speed: float | None
+    work: Path, time_gap: float, seed: int, budget: dict[str, Any], congested: bool
 ) -> tuple[bool, dict[str, Any]]:
-    store = _highd_store(work, time_gap, DATA_SEED, truck_speed)
+    store = _highd_store(work, time_gap, DATA_SEED, congested)
     m = _learn(store, "HighDCarFollowing", work / f"run_{store.name}_icl", seed, budget)
     gaps, ceiling = m["implied_time_gap"], m["time_gap_ceiling"]
     errors: dict[str, float | None] = {
@@ -327,8 +335,8 @@ def main() -> int:
     parser.add_argument("--time-gap", type=float, default=1.5)
     parser.add_argument("--seed", type=int, default=1)
     parser.add_argument(
-        "--truck-speed", type=float, default=None,
-        help="check 1: trucks' mean desired speed (m/s) [default: the synthesizer's 24]",
+        "--congested", action="store_true",
+        help="check 1: one of the two recordings is dense, slow traffic (cars ~21 m/s)",
     )
     parser.add_argument("--skip", default="", help="comma-separated: highd,exid,highd_s")
     parser.add_argument("--with-ipcl", action="store_true", help="also run IPCL on highD")
@@ -357,7 +365,7 @@ def main() -> int:
     passed: dict[str, bool] = {}
     if "highd" not in skip:
         passed["highd_time_gap"], results["highd"] = check_highd(
-            args.work, args.time_gap, args.seed, budget["highd"], args.truck_speed
+            args.work, args.time_gap, args.seed, budget["highd"], args.congested
         )
     if "exid" not in skip:
         passed["exid_quadrants"], results["exid"] = check_exid(args.work, args.seed, budget["exid"])

@@ -59,10 +59,10 @@ class HighDSynthParams:
     truck_share: float = 0.2
     flow: float = 1.0
     """Vehicles per second over both directions."""
+    car_speed: tuple[float, float] = (33.0, 4.0)
+    """Mean and sd of cars' desired speed v0 (m/s); a low mean makes a congested recording."""
     truck_speed: tuple[float, float] = (24.0, 1.5)
-    """Mean and sd of trucks' desired speed v0 (m/s); cars keep the traffic model's 33 +- 4.
-    The trucks set the pace of the right lane, so this decides how much car following there
-    is at lower speeds."""
+    """Mean and sd of trucks' desired speed v0 (m/s)."""
 
     def __post_init__(self) -> None:
         if self.recordings < 1 or self.vehicles < 1:
@@ -81,12 +81,13 @@ class HighDSynthParams:
                 f"lanes_per_direction={self.lanes_per_direction}",
                 "highD carriageways have 2 or 3 lanes",
             )
-        object.__setattr__(self, "truck_speed", tuple(float(v) for v in self.truck_speed))
-        if len(self.truck_speed) != 2 or not (self.truck_speed[0] > 0 and self.truck_speed[1] >= 0):
-            raise IclpipeError(
-                f"truck_speed={self.truck_speed}",
-                "give (mean, sd) in m/s with mean > 0 and sd >= 0",
-            )
+        for name in ("car_speed", "truck_speed"):
+            value = tuple(float(v) for v in getattr(self, name))
+            object.__setattr__(self, name, value)
+            if len(value) != 2 or not (value[0] > 0 and value[1] >= 0):
+                raise IclpipeError(
+                    f"{name}={value}", "give (mean, sd) in m/s with mean > 0 and sd >= 0"
+                )
 
 
 def _r2(x: np.ndarray) -> np.ndarray:
@@ -118,7 +119,7 @@ def recording_rows(rec_id: int, p: HighDSynthParams) -> dict[str, Any]:
     ]
     tp = TrafficParams(
         n_vehicles=p.vehicles, flow=p.flow, truck_share=p.truck_share, time_gap=p.time_gap,
-        time_gap_spread=p.time_gap_spread, truck_speed=p.truck_speed,
+        time_gap_spread=p.time_gap_spread, car_speed=p.car_speed, truck_speed=p.truck_speed,
     )
     tr = simulate(roads, tp, rng)
     return _tables(rec_id, tr, roads, upper, lower, rng)

@@ -151,15 +151,17 @@ def test_driver_time_gap_is_recorded(tmp_path: Path) -> None:
     assert "time_gap" in (tmp_path / "r" / "synthetic.json").read_text()
 
 
-def test_truck_speed_sets_the_trucks_desired_speed(tmp_path: Path) -> None:
-    p = HighDSynthParams(recordings=1, vehicles=40, seed=2, truck_share=0.5, truck_speed=(20.0, 0.0))
+def test_desired_speeds_of_cars_and_trucks(tmp_path: Path) -> None:
+    p = HighDSynthParams(recordings=1, vehicles=40, seed=2, truck_share=0.5,
+                         car_speed=(22.0, 0.0), truck_speed=(20.0, 0.0))
     synth_highd(p, tmp_path / "r")
     drivers = pl.read_csv(tmp_path / "r" / "01_drivers.csv")
     trucks = drivers.filter(pl.col("class") == "Truck")
     assert trucks.height > 5 and (trucks["v0"] == 20.0).all()
-    assert (drivers.filter(pl.col("class") == "Car")["v0"] != 20.0).all()
-    with pytest.raises(IclpipeError, match="truck_speed"):
-        HighDSynthParams(truck_speed=(-1.0, 1.0))
+    assert (drivers.filter(pl.col("class") == "Car")["v0"] == 22.0).all()
+    for name in ("car_speed", "truck_speed"):
+        with pytest.raises(IclpipeError, match=name):
+            HighDSynthParams(**{name: (-1.0, 1.0)})  # type: ignore[arg-type]
 
 
 def test_same_seed_same_bytes(tmp_path: Path) -> None:
