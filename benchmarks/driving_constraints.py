@@ -83,8 +83,8 @@ KS_EPISODES = 200
 
 
 def _highd_store(work: Path, time_gap: float, seed: int, congested: bool = False) -> Path:
-    """Synthetic highD store: two free-flowing recordings, and with `congested` a third whose
-    cars want 21 +- 1.5 m/s and trucks 20 +- 1 m/s (dense, slow traffic)."""
+    """Synthetic highD store: two free-flowing recordings, and with `congested` a third of
+    dense truck traffic (half the vehicles trucks wanting 20 +- 1 m/s, 2.5 vehicles/s)."""
     tag = f"highd_T{time_gap:g}" + ("_congested" if congested else "")
     store = work / tag
     if not store.exists():
@@ -96,8 +96,8 @@ def _highd_store(work: Path, time_gap: float, seed: int, congested: bool = False
             parts = [
                 (raw / "free", HighDSynthParams(recordings=2, **base)),  # type: ignore[arg-type]
                 (raw / "slow", HighDSynthParams(  # type: ignore[arg-type]
-                    recordings=1, first_recording=3, car_speed=(21.0, 1.5),
-                    truck_speed=(20.0, 1.0), **base)),
+                    recordings=1, first_recording=3, truck_share=0.5,
+                    truck_speed=(20.0, 1.0), **{**base, "flow": 2.5})),
             ]
             for folder, params in parts:
                 synth_highd(params, folder, force=True)
