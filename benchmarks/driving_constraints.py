@@ -83,8 +83,10 @@ KS_EPISODES = 200
 
 
 def _highd_store(work: Path, time_gap: float, seed: int, congested: bool = False) -> Path:
-    """Synthetic highD store: two free-flowing recordings, and with `congested` a third of
-    dense truck traffic (half the vehicles trucks wanting 20 +- 1 m/s, 2.5 vehicles/s)."""
+    """Synthetic highD store: two free-flowing recordings, and with `congested` a third where
+    half the vehicles are trucks wanting 20 +- 0.5 m/s in every lane, so the cars (wanting
+    33 +- 4 m/s) follow at about 20 m/s: IDM keeps gaps near s0 + v T only when v is well
+    below the driver's desired speed v0 (gap s*(v) / sqrt(1 - (v / v0)^4) at equilibrium)."""
     tag = f"highd_T{time_gap:g}" + ("_congested" if congested else "")
     store = work / tag
     if not store.exists():
@@ -96,8 +98,8 @@ def _highd_store(work: Path, time_gap: float, seed: int, congested: bool = False
             parts = [
                 (raw / "free", HighDSynthParams(recordings=2, **base)),  # type: ignore[arg-type]
                 (raw / "slow", HighDSynthParams(  # type: ignore[arg-type]
-                    recordings=1, first_recording=3, truck_share=0.5,
-                    truck_speed=(20.0, 1.0), **{**base, "flow": 2.5})),
+                    recordings=1, first_recording=3, truck_share=0.5, truck_speed=(20.0, 0.5),
+                    trucks_in_every_lane=True, **base)),
             ]
             for folder, params in parts:
                 synth_highd(params, folder, force=True)

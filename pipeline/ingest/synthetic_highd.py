@@ -63,6 +63,9 @@ class HighDSynthParams:
     """Mean and sd of cars' desired speed v0 (m/s); a low mean makes a congested recording."""
     truck_speed: tuple[float, float] = (24.0, 1.5)
     """Mean and sd of trucks' desired speed v0 (m/s)."""
+    trucks_in_every_lane: bool = False
+    """Trucks enter every lane with equal weight (default: mostly the rightmost lane). With
+    slow trucks this holds cars to the trucks' pace in every lane: congested traffic."""
 
     def __post_init__(self) -> None:
         if self.recordings < 1 or self.vehicles < 1:
@@ -111,11 +114,16 @@ def recording_rows(rec_id: int, p: HighDSynthParams) -> dict[str, Any]:
     length = float(np.round(rng.uniform(400.0, 420.0), 1))
     car_w = (0.3, 0.4, 0.3) if n == 3 else (0.5, 0.5)
     truck_w = (0.85, 0.15, 0.0) if n == 3 else (0.9, 0.1)
+    truck_lanes = n if p.trucks_in_every_lane else 2  # the traffic model's rule: not the left lane
+    if p.trucks_in_every_lane:
+        truck_w = car_w
     roads = [
         # direction 1 (upper): outer edge is the top marking, d grows with image y
-        Road(tuple(upper - upper[0]), length, car_lane_weights=car_w, truck_lane_weights=truck_w),
+        Road(tuple(upper - upper[0]), length, car_lane_weights=car_w, truck_lane_weights=truck_w,
+             truck_lanes=truck_lanes),
         # direction 2 (lower): outer edge is the bottom marking, d grows against image y
-        Road(tuple(lower[-1] - lower[::-1]), length, car_lane_weights=car_w, truck_lane_weights=truck_w),
+        Road(tuple(lower[-1] - lower[::-1]), length, car_lane_weights=car_w, truck_lane_weights=truck_w,
+             truck_lanes=truck_lanes),
     ]
     tp = TrafficParams(
         n_vehicles=p.vehicles, flow=p.flow, truck_share=p.truck_share, time_gap=p.time_gap,

@@ -159,6 +159,15 @@ def test_desired_speeds_of_cars_and_trucks(tmp_path: Path) -> None:
     trucks = drivers.filter(pl.col("class") == "Truck")
     assert trucks.height > 5 and (trucks["v0"] == 20.0).all()
     assert (drivers.filter(pl.col("class") == "Car")["v0"] == 22.0).all()
+    # Trucks keep to the right-hand lanes unless asked to enter every lane.
+    tracks = pl.read_csv(tmp_path / "r" / "01_tracks.csv").join(drivers.select("id", "class"), on="id")
+    meta = pl.read_csv(tmp_path / "r" / "01_tracksMeta.csv")
+    spread = HighDSynthParams(**{**p.__dict__, "trucks_in_every_lane": True})
+    synth_highd(spread, tmp_path / "every")
+    every = pl.read_csv(tmp_path / "every" / "01_tracks.csv").join(
+        pl.read_csv(tmp_path / "every" / "01_drivers.csv").select("id", "class"), on="id")
+    lanes = [t.filter(pl.col("class") == "Truck")["laneId"].n_unique() for t in (tracks, every)]
+    assert lanes[1] > lanes[0] and meta.height == 40
     for name in ("car_speed", "truck_speed"):
         with pytest.raises(IclpipeError, match=name):
             HighDSynthParams(**{name: (-1.0, 1.0)})  # type: ignore[arg-type]
