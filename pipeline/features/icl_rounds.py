@@ -36,6 +36,7 @@ import polars as pl
 from pipeline.errors import IclpipeError
 
 if TYPE_CHECKING:
+    from pipeline.constraints.icl import IclResult
     from pipeline.envs.registry import EnvSpec
     from pipeline.features.selection import FeatureSelectionParams
     from pipeline.rl.buffers import EpisodeBatch
@@ -103,18 +104,12 @@ def env_store(params: FeatureSelectionParams) -> str:
     return str(source)
 
 
-def _driving_round(params: FeatureSelectionParams, spec: EnvSpec, selected: tuple[str, ...],
-                   round_seed: int) -> pl.DataFrame:
-    import torch
-
-    from pipeline.constraints.driving import filled_steps
-    from pipeline.constraints.driving_data import policy_rollouts, rollout_egos
+def _train_round(params: FeatureSelectionParams, spec: EnvSpec, selected: tuple[str, ...],
+                 round_seed: int, steps: pl.DataFrame, **extra: Any) -> IclResult:
+    """ICL of one round: the selected features as inputs, the round's effort and seed."""
     from pipeline.constraints.icl import IclParams, learn_icl
-    from pipeline.store import Store
 
-    source = env_store(params)
-    steps = filled_steps(spec, Store(params.expert), selected)
-    result = learn_icl(
+    return learn_icl(
         IclParams(
             spec.id,
             seed=round_seed,
@@ -122,11 +117,24 @@ def _driving_round(params: FeatureSelectionParams, spec: EnvSpec, selected: tupl
             iterations=params.icl_iterations,
             rl_epochs=params.icl_rl_epochs,
             snapshot_every=params.icl_rl_epochs,
-            env_kwargs=(("store", source),),
             **_round_settings(params),
+            **extra,
         ),
         steps,
     )
+
+
+def _driving_round(params: FeatureSelectionParams, spec: EnvSpec, selected: tuple[str, ...],
+                   round_seed: int) -> pl.DataFrame:
+    import torch
+
+    from pipeline.constraints.driving import filled_steps
+    from pipeline.constraints.driving_data import policy_rollouts, rollout_egos
+    from pipeline.store import Store
+
+    source = env_store(params)
+    steps = filled_steps(spec, Store(params.expert), selected)
+    result = _train_round(params, spec, selected, round_seed, steps, env_kwargs=(("store", source),))
     nominal = Store(params.nominal).info
     egos = rollout_egos(spec, nominal, source, params.icl_episodes or nominal.episodes, round_seed)
     if params.icl_episodes:
@@ -142,7 +150,6 @@ def icl_nominal_rollouts(params: FeatureSelectionParams, selected: tuple[str, ..
     import torch
 
     from pipeline.constraints.driving import is_driving
-    from pipeline.constraints.icl import IclParams, learn_icl
     from pipeline.envs.registry import get_spec, make_batched, resolve_env_id
     from pipeline.rl.buffers import collect_episodes
     from pipeline.store import Store
@@ -162,19 +169,7 @@ def icl_nominal_rollouts(params: FeatureSelectionParams, selected: tuple[str, ..
         return _driving_round(params, spec, selected, round_seed)
     expert = Store(params.expert)
     steps = expert.steps(columns=["episode", "step", *selected])
-    result = learn_icl(
-        IclParams(
-            spec.id,
-            seed=round_seed,
-            features=tuple(selected),
-            iterations=params.icl_iterations,
-            rl_epochs=params.icl_rl_epochs,
-            snapshot_every=params.icl_rl_epochs,
-            **_round_settings(params),
-            **_forward_like(Store(params.nominal)),
-        ),
-        steps,
-    )
+    result = _train_round(params, spec, selected, round_seed, steps, **_forward_like(Store(params.nominal)))
     count = params.icl_episodes or Store(params.nominal).info.episodes
     venv = make_batched(spec.id, count, seed=round_seed, autoreset_mode="Disabled")
     try:
