@@ -83,10 +83,10 @@ KS_EPISODES = 200
 
 
 def _highd_store(work: Path, time_gap: float, seed: int, congested: bool = False) -> Path:
-    """Synthetic highD store: two free-flowing recordings, and with `congested` a third where
-    half the vehicles are trucks wanting 20 +- 0.5 m/s in every lane, so the cars (wanting
-    33 +- 4 m/s) follow at about 20 m/s: IDM keeps gaps near s0 + v T only when v is well
-    below the driver's desired speed v0 (gap s*(v) / sqrt(1 - (v / v0)^4) at equilibrium)."""
+    """Synthetic highD store: two free-flowing recordings, and with `congested` a third of
+    slow traffic (cars wanting 21 +- 1.5 m/s, trucks 20 +- 1 m/s), so that agents drive near
+    20 m/s behind slow leaders. Its drivers are near their desired speed v0, where IDM keeps
+    gaps above s0 + v T (s*(v) / sqrt(1 - (v / v0)^4) at equilibrium)."""
     tag = f"highd_T{time_gap:g}" + ("_congested" if congested else "")
     store = work / tag
     if not store.exists():
@@ -98,8 +98,8 @@ def _highd_store(work: Path, time_gap: float, seed: int, congested: bool = False
             parts = [
                 (raw / "free", HighDSynthParams(recordings=2, **base)),  # type: ignore[arg-type]
                 (raw / "slow", HighDSynthParams(  # type: ignore[arg-type]
-                    recordings=1, first_recording=3, truck_share=0.5, truck_speed=(20.0, 0.5),
-                    trucks_in_every_lane=True, **base)),
+                    recordings=1, first_recording=3, car_speed=(21.0, 1.5),
+                    truck_speed=(20.0, 1.0), **base)),
             ]
             for folder, params in parts:
                 synth_highd(params, folder, force=True)
@@ -338,7 +338,7 @@ def main() -> int:
     parser.add_argument("--seed", type=int, default=1)
     parser.add_argument(
         "--congested", action="store_true",
-        help="check 1: one of the two recordings is dense, slow traffic (cars ~21 m/s)",
+        help="check 1: add a third recording of slow traffic (cars ~21 m/s)",
     )
     parser.add_argument("--skip", default="", help="comma-separated: highd,exid,highd_s")
     parser.add_argument("--with-ipcl", action="store_true", help="also run IPCL on highD")
