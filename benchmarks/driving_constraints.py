@@ -272,9 +272,13 @@ def check_selection_with_icl(
             print(f"[HighD-S KS2ST with ICL] {_ranked(result)}; {rounds} rounds, {seconds:.0f} s "
                   "(thesis: speed, acc., gap, x, y)", flush=True)
         else:
-            n = len(result["ranking"]) if result["ranking"] else 0
+            from pipeline.store import Store
+
+            n = len(Store(expert).feature_names(("state", "action")))
+            capped = len(result["ranking"]) < n and len(result["selected"]) == len(result["ranking"])
             print(f"[HighD KS2ST with ICL, alpha 0.01] selected {len(result['selected'])}/"
-                  f"{n}: {', '.join(result['selected'])}; order {_ranked(result)}; {rounds} "
+                  f"{n}{' (stopped by --icl-limit)' if capped else ''}: "
+                  f"{', '.join(result['selected'])}; order {_ranked(result)}; {rounds} "
                   f"rounds, {seconds:.0f} s (thesis Table 6.11: 7/16, gap, a_t+1, y, speed, x, "
                   "gap-parsed, a_t)", flush=True)
         out[name] = {"ranking": result["ranking"], "selected": result["selected"],
