@@ -38,6 +38,7 @@ import argparse
 import json
 import sys
 import time
+from dataclasses import replace
 from pathlib import Path
 from typing import Any
 
@@ -91,16 +92,13 @@ def _highd_store(work: Path, time_gap: float, seed: int, congested: bool = False
     store = work / tag
     if not store.exists():
         raw = work / f"{tag}_raw"
-        base = dict(vehicles=150, seed=seed, time_gap=time_gap, flow=2.0)
+        free = HighDSynthParams(recordings=2, vehicles=150, seed=seed, time_gap=time_gap, flow=2.0)
         if not congested:
-            synth_highd(HighDSynthParams(recordings=2, **base), raw, force=True)  # type: ignore[arg-type]
+            synth_highd(free, raw, force=True)
         else:
-            parts = [
-                (raw / "free", HighDSynthParams(recordings=2, **base)),  # type: ignore[arg-type]
-                (raw / "slow", HighDSynthParams(  # type: ignore[arg-type]
-                    recordings=1, first_recording=3, car_speed=(21.0, 1.5),
-                    truck_speed=(20.0, 1.0), **base)),
-            ]
+            slow = replace(free, recordings=1, first_recording=3, car_speed=(21.0, 1.5),
+                           truck_speed=(20.0, 1.0))
+            parts = [(raw / "free", free), (raw / "slow", slow)]
             for folder, params in parts:
                 synth_highd(params, folder, force=True)
             data = raw / "data"
