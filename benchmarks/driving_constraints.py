@@ -56,6 +56,7 @@ from pipeline.ingest.exid import ExiDIngestParams, ingest_exid  # noqa: E402
 from pipeline.ingest.highd import HighDIngestParams, ingest_highd  # noqa: E402
 from pipeline.ingest.synthetic_exid import ExiDSynthParams, synth_exid  # noqa: E402
 from pipeline.ingest.synthetic_highd import HighDSynthParams, synth_highd  # noqa: E402
+from pipeline.store import Store  # noqa: E402
 
 TOLERANCE = 0.2
 EXPERT_EPISODES = 60
@@ -235,8 +236,6 @@ def _selection_stores(
             nominal,
             force=True,
         )
-    from pipeline.store import Store
-
     return expert, nominal, Store(nominal).info.provenance["parameters"]["training"]
 
 
@@ -270,8 +269,6 @@ def check_selection_with_icl(
             print(f"[HighD-S KS2ST with ICL] {_ranked(result)}; {rounds} rounds, {seconds:.0f} s "
                   "(thesis: speed, acc., gap, x, y)", flush=True)
         else:
-            from pipeline.store import Store
-
             n = len(Store(expert).feature_names(("state", "action")))
             capped = len(result["ranking"]) < n and len(result["selected"]) == len(result["ranking"])
             print(f"[HighD KS2ST with ICL, alpha 0.01] selected {len(result['selected'])}/"

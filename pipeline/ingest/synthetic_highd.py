@@ -59,9 +59,9 @@ class HighDSynthParams:
     truck_share: float = 0.2
     flow: float = 1.0
     """Vehicles per second over both directions."""
-    car_speed: tuple[float, float] = (33.0, 4.0)
+    car_speed: tuple[float, float] = TrafficParams.car_speed
     """Mean and sd of cars' desired speed v0 (m/s); a low mean makes a congested recording."""
-    truck_speed: tuple[float, float] = (24.0, 1.5)
+    truck_speed: tuple[float, float] = TrafficParams.truck_speed
     """Mean and sd of trucks' desired speed v0 (m/s)."""
     trucks_in_every_lane: bool = False
     """Trucks enter every lane with equal weight (default: mostly the rightmost lane). With
@@ -114,16 +114,16 @@ def recording_rows(rec_id: int, p: HighDSynthParams) -> dict[str, Any]:
     length = float(np.round(rng.uniform(400.0, 420.0), 1))
     car_w = (0.3, 0.4, 0.3) if n == 3 else (0.5, 0.5)
     truck_w = (0.85, 0.15, 0.0) if n == 3 else (0.9, 0.1)
-    truck_lanes = n if p.trucks_in_every_lane else 2  # the traffic model's rule: not the left lane
+    lanes: dict[str, Any] = {"car_lane_weights": car_w, "truck_lane_weights": truck_w}
     if p.trucks_in_every_lane:
-        truck_w = car_w
+        # Trucks enter like cars, and every lane is open to them (the model's rule keeps them
+        # out of the left lane).
+        lanes.update(truck_lane_weights=car_w, truck_lanes=n)
     roads = [
         # direction 1 (upper): outer edge is the top marking, d grows with image y
-        Road(tuple(upper - upper[0]), length, car_lane_weights=car_w, truck_lane_weights=truck_w,
-             truck_lanes=truck_lanes),
+        Road(tuple(upper - upper[0]), length, **lanes),
         # direction 2 (lower): outer edge is the bottom marking, d grows against image y
-        Road(tuple(lower[-1] - lower[::-1]), length, car_lane_weights=car_w, truck_lane_weights=truck_w,
-             truck_lanes=truck_lanes),
+        Road(tuple(lower[-1] - lower[::-1]), length, **lanes),
     ]
     tp = TrafficParams(
         n_vehicles=p.vehicles, flow=p.flow, truck_share=p.truck_share, time_gap=p.time_gap,
