@@ -1,11 +1,12 @@
 """Constraint learning and feature selection on synthetic driving data (issue 8 must-holds).
 
     python benchmarks/driving_constraints.py [--time-gap 1.5] [--work DIR] [--skip exid,...]
-                                             [--thesis-budget]
+                                             [--no-platoons] [--with-ipcl] [--thesis-budget]
 
 Checks, each printed with its numbers and PASS/FAIL:
 1. highD ICL (beta 0.1 on speed, gap_front): synthetic recordings whose IDM drivers keep the
-   time gap T; the learned boundary's implied time gap (gap / speed where the cost falls below
+   time gap T (two free-flowing ones and one of platoons held at 20 m/s by trucks, see
+   `_highd_store`; --no-platoons leaves the platoons out); the learned boundary's implied time gap (gap / speed where the cost falls below
    0.5 for good) at 20 and 30 m/s must lie within 20% of T. Printed beside it: the ceiling,
    the highest boundary near each speed that keeps the expert's mean discounted cost within
    beta (`driving.time_gap_ceiling`; below 0.8 T the check cannot pass on this data), the
@@ -84,21 +85,24 @@ KS_EPISODES = 200
 """Egos driven for each HighD-S store (expert replay and nominal agent)."""
 
 
-def _highd_store(work: Path, time_gap: float, seed: int, congested: bool = False) -> Path:
-    """Synthetic highD store: two free-flowing recordings, and with `congested` a third of
-    slow traffic (cars wanting 21 +- 1.5 m/s, trucks 20 +- 1 m/s), so that agents drive near
-    20 m/s behind slow leaders. Its drivers are near their desired speed v0, where IDM keeps
-    gaps above s0 + v T (s*(v) / sqrt(1 - (v / v0)^4) at equilibrium)."""
-    tag = f"highd_T{time_gap:g}" + ("_congested" if congested else "")
+def _highd_store(work: Path, time_gap: float, seed: int, platoons: bool = False) -> Path:
+    """Synthetic highD store: two free-flowing recordings, and with `platoons` a third of
+    platoons: trucks wanting 20 +- 0.5 m/s in every lane and no lane changes, so the cars
+    behind them (wanting 33 +- 4 m/s) drive near 20 m/s and keep their IDM gap
+    s0 + v T, times 1 / sqrt(1 - (v / v0)^4) (about 1.07 at 20 m/s), and nobody cuts in.
+    Free-flowing drivers near 20 m/s are near their own v0, where that factor inflates the gap
+    (1.9 s at T = 1.5 s), and cut-ins by faster cars put them far below T for a while; both
+    keep the 20 m/s boundary away from T whatever the learner does."""
+    tag = f"highd_T{time_gap:g}" + ("_platoons" if platoons else "")
     store = work / tag
     if not store.exists():
         raw = work / f"{tag}_raw"
         free = HighDSynthParams(recordings=2, vehicles=150, seed=seed, time_gap=time_gap, flow=2.0)
-        if not congested:
+        if not platoons:
             synth_highd(free, raw, force=True)
         else:
-            slow = replace(free, recordings=1, first_recording=3, car_speed=(21.0, 1.5),
-                           truck_speed=(20.0, 1.0))
+            slow = replace(free, recordings=1, first_recording=3, truck_speed=(20.0, 0.5),
+                           trucks_in_every_lane=True, lane_changes=False)
             parts = [(raw / "free", free), (raw / "slow", slow)]
             for folder, params in parts:
                 synth_highd(params, folder, force=True)
@@ -151,9 +155,9 @@ def _s(x: float | None, unit: str = " s") -> str:
 
 
 def check_highd(
-    work: Path, time_gap: float, seed: int, budget: dict[str, Any], congested: bool
+    work: Path, time_gap: float, seed: int, budget: dict[str, Any], platoons: bool
 ) -> tuple[bool, dict[str, Any]]:
-    store = _highd_store(work, time_gap, DATA_SEED, congested)
+    store = _highd_store(work, time_gap, DATA_SEED, platoons)
     m = _learn(store, "HighDCarFollowing", work / f"run_{store.name}_icl", seed, budget)
     gaps, ceiling = m["implied_time_gap"], m["time_gap_ceiling"]
     errors: dict[str, float | None] = {
@@ -307,14 +311,16 @@ def check_highd_s(
     return ok, {"ranking": result["ranking"], "training": training}
 
 
-def run_ipcl(work: Path, time_gap: float, seed: int, budget: dict[str, Any]) -> dict[str, Any]:
-    store = _highd_store(work, time_gap, DATA_SEED)
+def run_ipcl(
+    work: Path, time_gap: float, seed: int, budget: dict[str, Any], platoons: bool
+) -> dict[str, Any]:
+    store = _highd_store(work, time_gap, DATA_SEED, platoons)
     out = {}
     for delta in (0.5, 0.9):
         m = _learn(
             store,
             "HighDCarFollowing",
-            work / f"run_highd_ipcl_{delta:g}",
+            work / f"run_{store.name}_ipcl_{delta:g}",
             seed,
             budget,
             method="ipcl",
@@ -336,8 +342,9 @@ def main() -> int:
     parser.add_argument("--time-gap", type=float, default=1.5)
     parser.add_argument("--seed", type=int, default=1)
     parser.add_argument(
-        "--congested", action="store_true",
-        help="check 1: add a third recording of slow traffic (cars ~21 m/s)",
+        "--platoons", action=argparse.BooleanOptionalAction, default=True,
+        help="checks 1 and 4: a third recording of platoons behind 20 m/s trucks, without lane "
+        "changes (--no-platoons: the two free-flowing recordings only)",
     )
     parser.add_argument("--skip", default="", help="comma-separated: highd,exid,highd_s")
     parser.add_argument("--with-ipcl", action="store_true", help="also run IPCL on highD")
@@ -366,7 +373,7 @@ def main() -> int:
     passed: dict[str, bool] = {}
     if "highd" not in skip:
         passed["highd_time_gap"], results["highd"] = check_highd(
-            args.work, args.time_gap, args.seed, budget["highd"], args.congested
+            args.work, args.time_gap, args.seed, budget["highd"], args.platoons
         )
     if "exid" not in skip:
         passed["exid_quadrants"], results["exid"] = check_exid(args.work, args.seed, budget["exid"])
@@ -381,7 +388,9 @@ def main() -> int:
             args.work, args.time_gap, args.seed, args.nominal_epochs, icl
         )
     if args.with_ipcl:
-        results["ipcl"] = run_ipcl(args.work, args.time_gap, args.seed, budget["highd"])
+        results["ipcl"] = run_ipcl(
+            args.work, args.time_gap, args.seed, budget["highd"], args.platoons
+        )
     (args.work / "summary.json").write_text(
         json.dumps({"passed": passed, "results": results}, indent=2, default=str) + "\n"
     )

@@ -7,8 +7,10 @@
 Cells (thesis tables): 4.2/4.3 ICL on GridworldA, GridworldB, CartPoleMR, CartPoleMid; A.1/A.2
 ICL on slippery GridworldA (p 0.1, 0.3, 0.5; exact LP experts under the slip transitions);
 5.2-5.4 ICL with beta(1-delta) and IPCL on Gridworld (= GridworldA, delta 0.6) and CartPole
-(delta 0.7); Gridworld-O (Figure 5.2: no numbers in the thesis) with ICL, ICL beta(1-delta) and
-IPCL. Each run is one `iclpipe learn` stage call (the same function the CLI calls) writing a
+(delta 0.7); 4.4/4.5 ICL and 5.2-5.4 ICL beta(1-delta) and IPCL on AntConstrained and
+HalfCheetahConstrained (PPO-Lagrangian experts); the baselines GAIL-Constraint and ICRL (Tables
+4.2-4.5) and UAICRL (5.2-5.4) on the same envs and experts; Gridworld-O (Figure 5.2: no numbers
+in the thesis) with ICL, ICL beta(1-delta) and IPCL. Each run is one `iclpipe learn` stage call (the same function the CLI calls) writing a
 run directory under --work; expert stores (50 trajectories, `iclpipe ingest rollouts`) are
 made once per env under --work/experts. Finished runs are reused (delete them to rerun), so
 an interrupted reproduction resumes. The Markdown table lists every selected cell, with the
@@ -64,6 +66,47 @@ CELLS: tuple[Cell, ...] = (
          {"cmse": 0.33, "nad": 4.86, "satisfaction": 0.95}),
     Cell("ipcl-cartpole", "5.2-5.4", "iclpipe/CartPole-v0", "ipcl",
          {"cmse": 0.17, "nad": 3.10, "satisfaction": 0.71}),
+    Cell("icl-ant", "4.4/4.5", "iclpipe/AntConstrained-v0", "icl", {"cmse": 0.07, "nad": 6.84}),
+    Cell("icl-halfcheetah", "4.4/4.5", "iclpipe/HalfCheetahConstrained-v0", "icl",
+         {"cmse": 0.05, "nad": 10.16}),
+    Cell("iclbd-ant", "5.2-5.4", "iclpipe/AntConstrained-v0", "icl-beta-delta",
+         {"cmse": 0.02, "nad": 3.67, "satisfaction": 0.85}),
+    Cell("iclbd-halfcheetah", "5.2-5.4", "iclpipe/HalfCheetahConstrained-v0", "icl-beta-delta",
+         {"cmse": 0.16, "nad": 7.33, "satisfaction": 0.72}),
+    Cell("ipcl-ant", "5.2-5.4", "iclpipe/AntConstrained-v0", "ipcl",
+         {"cmse": 0.13, "nad": 2.75, "satisfaction": 0.72}),
+    Cell("ipcl-halfcheetah", "5.2-5.4", "iclpipe/HalfCheetahConstrained-v0", "ipcl",
+         {"cmse": 0.08, "nad": 6.62, "satisfaction": 0.61}),
+    # Baselines (issue 9): Tables 4.2-4.5 (GAIL-Constraint, ICRL) and 5.2-5.4 (UAICRL).
+    *(
+        Cell(f"{key}-{env_key}", table, f"iclpipe/{env}-v0", method, values)
+        for key, method, table, rows in (
+            ("gail", "gail-constraint", "4.2-4.5", (
+                ("gridworld-a", "GridworldA", {"cmse": 0.31, "nad": 1.76}),
+                ("gridworld-b", "GridworldB", {"cmse": 0.25, "nad": 1.29}),
+                ("cartpole-mr", "CartPoleMR", {"cmse": 0.12, "nad": 1.80}),
+                ("cartpole-mid", "CartPoleMid", {"cmse": 0.25, "nad": 7.23}),
+                ("ant", "AntConstrained", {"cmse": 0.17, "nad": 8.02}),
+                ("halfcheetah", "HalfCheetahConstrained", {"cmse": 0.20, "nad": 14.38}),
+            )),
+            ("icrl", "icrl", "4.2-4.5", (
+                ("gridworld-a", "GridworldA", {"cmse": 0.11, "nad": 1.73}),
+                ("gridworld-b", "GridworldB", {"cmse": 0.21, "nad": 2.15}),
+                ("cartpole-mr", "CartPoleMR", {"cmse": 0.21, "nad": 12.32}),
+                ("cartpole-mid", "CartPoleMid", {"cmse": 0.27, "nad": 13.21}),
+                ("ant", "AntConstrained", {"cmse": 0.41, "nad": 9.50}),
+                ("halfcheetah", "HalfCheetahConstrained", {"cmse": 0.35, "nad": 7.50}),
+            )),
+            ("uaicrl", "uaicrl", "5.2-5.4", (
+                ("gridworld", "GridworldA", {"cmse": 0.37, "nad": 4.07, "satisfaction": 0.00}),
+                ("cartpole", "CartPole", {"cmse": 0.59, "nad": 3.04, "satisfaction": 1.00}),
+                ("ant", "AntConstrained", {"cmse": 0.22, "nad": 3.20, "satisfaction": 0.00}),
+                ("halfcheetah", "HalfCheetahConstrained",
+                 {"cmse": 0.31, "nad": 13.08, "satisfaction": 0.00}),
+            )),
+        )
+        for env_key, env, values in rows
+    ),
     Cell("icl-gridworld-o", "Fig. 5.2", "iclpipe/GridworldO-v0", "icl"),
     Cell("iclbd-gridworld-o", "Fig. 5.2", "iclpipe/GridworldO-v0", "icl-beta-delta"),
     Cell("ipcl-gridworld-o", "Fig. 5.2", "iclpipe/GridworldO-v0", "ipcl"),

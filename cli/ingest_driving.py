@@ -111,13 +111,41 @@ def synth_highd_cmd(
     vehicles: Annotated[int, typer.Option("--vehicles", min=1, help="Vehicles per recording.")] = 60,
     seed: Seed = 0,
     time_gap: TimeGap = 1.5,
+    first_recording: Annotated[
+        int, typer.Option("--first-recording", min=1, max=99, help="Id of the first recording.")
+    ] = 1,
+    flow: Annotated[
+        float, typer.Option("--flow", min=0.0, help="Vehicles per second over both directions.")
+    ] = 1.0,
+    car_speed: Annotated[
+        tuple[float, float] | None,
+        typer.Option("--car-speed", help="Cars' desired speed: MEAN SD (m/s). Default 33 4."),
+    ] = None,
+    truck_speed: Annotated[
+        tuple[float, float] | None,
+        typer.Option("--truck-speed", help="Trucks' desired speed: MEAN SD (m/s). Default 24 1.5."),
+    ] = None,
+    trucks_in_every_lane: Annotated[
+        bool, typer.Option("--trucks-in-every-lane", help="Trucks enter every lane, like cars.")
+    ] = False,
+    lane_changes: Annotated[
+        bool,
+        typer.Option("--lane-changes/--no-lane-changes",
+                     help="--no-lane-changes: pure IDM platoons (nobody is cut in on)."),
+    ] = True,
     force: Force = False,
     json_out: JsonOut = False,
 ) -> None:
     """Write synthetic highD recordings (IDM/MOBIL traffic) in the exact official format."""
     from pipeline.ingest.synthetic_highd import HighDSynthParams, synth_highd
 
-    params = HighDSynthParams(recordings=recordings, vehicles=vehicles, seed=seed, time_gap=time_gap)
+    defaults = HighDSynthParams()
+    params = HighDSynthParams(
+        recordings=recordings, vehicles=vehicles, seed=seed, time_gap=time_gap,
+        first_recording=first_recording, flow=flow, trucks_in_every_lane=trucks_in_every_lane,
+        lane_changes=lane_changes, car_speed=car_speed or defaults.car_speed,
+        truck_speed=truck_speed or defaults.truck_speed,
+    )
     _synth_report(synth_highd(params, out, force=force), json_out)
 
 

@@ -66,6 +66,10 @@ class HighDSynthParams:
     trucks_in_every_lane: bool = False
     """Trucks enter every lane with equal weight (default: mostly the rightmost lane). With
     slow trucks this holds cars to the trucks' pace in every lane: congested traffic."""
+    lane_changes: bool = True
+    """False: no vehicle changes lanes. With slow trucks in every lane this makes platoons of
+    fast-wanting cars held at the trucks' speed, which keep s0 + v T (times a small free-road
+    factor) behind their leaders and are never cut in on: the clearest data for the time gap."""
 
     def __post_init__(self) -> None:
         if self.recordings < 1 or self.vehicles < 1:
@@ -128,6 +132,7 @@ def recording_rows(rec_id: int, p: HighDSynthParams) -> dict[str, Any]:
     tp = TrafficParams(
         n_vehicles=p.vehicles, flow=p.flow, truck_share=p.truck_share, time_gap=p.time_gap,
         time_gap_spread=p.time_gap_spread, car_speed=p.car_speed, truck_speed=p.truck_speed,
+        lane_changes=p.lane_changes,
     )
     tr = simulate(roads, tp, rng)
     return _tables(rec_id, tr, roads, upper, lower, rng)

@@ -120,6 +120,9 @@ class TrafficParams:
     change_cooldown: float = 4.0
     evaluate_every: int = 5
     """MOBIL decisions are taken every this many steps (a driver's reaction time)."""
+    lane_changes: bool = True
+    """False: nobody changes lanes (MOBIL is off), so every lane is a pure IDM platoon and no
+    vehicle is ever cut in on."""
     pre_length: float = 150.0
     """Vehicles enter this far (m) before the recorded section, so they arrive interacting."""
     post_length: float = 150.0
@@ -450,7 +453,7 @@ def simulate(roads: list[Road], p: TrafficParams, rng: np.random.Generator) -> T
             break
         occ = sim.occupancy(act)
         acc, leader = sim.accelerations(occ)
-        if step % p.evaluate_every == 0:
+        if p.lane_changes and step % p.evaluate_every == 0:
             sim.mobil(t, occ, leader, acc)
         # Record the state at time t (before integrating), as a camera frame would.
         vis = act[(sim.s[act] >= 0.0) & (sim.s[act] <= lengths[dr.road[act]])]

@@ -181,3 +181,21 @@ def test_same_seed_same_bytes(tmp_path: Path) -> None:
     for name in ("01_tracks.csv", "01_tracksMeta.csv", "01_recordingMeta.csv"):
         assert (tmp_path / "a" / name).read_bytes() == (tmp_path / "b" / name).read_bytes()
     assert (tmp_path / "a" / "01_tracks.csv").read_bytes() != (tmp_path / "c" / "01_tracks.csv").read_bytes()
+
+
+def test_without_lane_changes_cars_keep_the_time_gap_behind_slow_trucks(tmp_path: Path) -> None:
+    base = HighDSynthParams(recordings=1, vehicles=60, seed=4, flow=2.0, truck_speed=(20.0, 0.5),
+                            trucks_in_every_lane=True)
+    synth_highd(base, tmp_path / "mobil")
+    synth_highd(HighDSynthParams(**{**base.__dict__, "lane_changes": False}), tmp_path / "idm")
+    meta = {k: pl.read_csv(tmp_path / k / "01_tracksMeta.csv") for k in ("mobil", "idm")}
+    assert meta["mobil"]["numLaneChanges"].sum() > 0
+    assert meta["idm"]["numLaneChanges"].sum() == 0
+    # Cars held at the trucks' pace follow at s0 + v T over a small free-road factor
+    # 1 / sqrt(1 - (v / v0)^4): never below T, and close to it.
+    tracks = pl.read_csv(tmp_path / "idm" / "01_tracks.csv").filter(
+        (pl.col("precedingId") > 0) & ((pl.col("xVelocity").abs() - 20.0).abs() < 1.0)
+    )
+    thw = tracks["thw"].to_numpy()
+    assert thw.size > 500
+    assert thw.min() >= base.time_gap and np.median(thw) < 1.25 * base.time_gap

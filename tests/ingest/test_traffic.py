@@ -58,6 +58,17 @@ def test_synth_commands(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> N
     assert [r["id"] for r in summary["recordings"]] == [1, 2]
     assert (out / "02_tracks.csv").is_file()
     assert run(["synth", "highd", "--out", str(out), "--vehicles", "5"]) == 1
+    platoons = tmp_path / "platoons"
+    assert run(["synth", "highd", "--out", str(platoons), "--vehicles", "20", "--first-recording",
+                "3", "--flow", "2", "--truck-speed", "20", "0", "--car-speed", "30", "0",
+                "--trucks-in-every-lane", "--no-lane-changes", "--json"]) == 0
+    capsys.readouterr()
+    drivers = pl.read_csv(platoons / "03_drivers.csv")
+    assert set(drivers["v0"].to_list()) <= {20.0, 30.0}
+    assert (pl.read_csv(platoons / "03_tracksMeta.csv")["numLaneChanges"] == 0).all()
+    manifest = json.loads((platoons / "synthetic.json").read_text())["parameters"]
+    assert manifest["lane_changes"] is False and manifest["trucks_in_every_lane"] is True
+    assert run(["synth", "highd", "--out", str(tmp_path / "bad"), "--truck-speed", "-1", "1"]) == 1
     ex = tmp_path / "ex"
     assert run(["synth", "exid", "--out", str(ex), "--vehicles", "6", "--time-gap", "1.1"]) == 0
     assert (ex / "data" / "00_tracks.csv").is_file() and (ex / "maps" / "lanelet2" / "0_synthetic.osm").is_file()
