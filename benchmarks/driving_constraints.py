@@ -5,9 +5,10 @@
 
 Checks, each printed with its numbers and PASS/FAIL:
 1. highD ICL (beta 0.1 on speed, gap_front): synthetic recordings whose IDM drivers keep the
-   time gap T (two free-flowing ones and one of platoons held at 20 m/s by trucks, see
-   `_highd_store`; --no-platoons leaves the platoons out); the learned boundary's implied time gap (gap / speed where the cost falls below
-   0.5 for good) at 20 and 30 m/s must lie within 20% of T. Printed beside it: the ceiling,
+   time gap T (two free-flowing recordings and one of platoons held at 20 m/s without lane
+   changes, see `_highd_store`; --no-platoons leaves the platoons out); the learned boundary's implied time gap
+   (gap / speed where the cost falls below 0.5 for good) at 20 and 30 m/s must lie within 20%
+   of T. Printed beside it: the ceiling,
    the highest boundary near each speed that keeps the expert's mean discounted cost within
    beta (`driving.time_gap_ceiling`; below 0.8 T the check cannot pass on this data), the
    learned cost at zero gap and the agent's and expert's satisfaction.
@@ -25,8 +26,8 @@ Checks, each printed with its numbers and PASS/FAIL:
    with the alpha 0.01 stop (Table 6.11's HighD row); --icl-iterations x --icl-rl-epochs per
    round, --icl-episodes rollouts of each round's agent on the nominal store's egos.
 
-Each learning run uses 60 of the store's usable egos or lane changes (the thesis's experts had
-50 trajectories) and fits the flow for 5 epochs. The default budget keeps a run to a few CPU
+Each learning run uses all of the store's usable highD egos, or 60 exiD lane changes (the
+thesis's experts had 50 trajectories; see EXPERT_EPISODES), and fits the flow for 5 epochs. The default budget keeps a run to a few CPU
 minutes: highD 6 ICL iterations x 30 PPO epochs (snapshots every 15; the learn stage's tuned
 highD forward step, see IclParams) and 20 x 20 adjustment steps; exiD 3 x 20 PPO-Lagrangian
 epochs and 20 x 20 steps. --thesis-budget runs the learn stage's defaults instead (highD
@@ -60,8 +61,11 @@ from pipeline.ingest.synthetic_highd import HighDSynthParams, synth_highd  # noq
 from pipeline.store import Store  # noqa: E402
 
 TOLERANCE = 0.2
-EXPERT_EPISODES = 60
-"""Expert trajectories per run, drawn from the store's usable egos (the thesis used 50)."""
+EXPERT_EPISODES: dict[str, int | None] = {"HighDCarFollowing": None, "ExiDLaneChange": 60}
+"""Expert trajectories per run: highD all of the store's usable egos (450), exiD 60 lane
+changes drawn from the store (the thesis used 50). With beta 0.1, 60 highD egos let a single
+one whose track starts just after a cut-in (0.3 of discounted cost below 1.1 s near 20 m/s)
+pull the 20 m/s boundary down to 1.14 s on some draws; over all egos its weight is a seventh."""
 DATA_SEED = 3
 """Seed of the synthetic recordings (the learning seed is --seed)."""
 SMALL_BUDGET = {
@@ -86,13 +90,15 @@ KS_EPISODES = 200
 
 
 def _highd_store(work: Path, time_gap: float, seed: int, platoons: bool = False) -> Path:
-    """Synthetic highD store: two free-flowing recordings, and with `platoons` a third of
-    platoons: trucks wanting 20 +- 0.5 m/s in every lane and no lane changes, so the cars
-    behind them (wanting 33 +- 4 m/s) drive near 20 m/s and keep their IDM gap
-    s0 + v T, times 1 / sqrt(1 - (v / v0)^4) (about 1.07 at 20 m/s), and nobody cuts in.
-    Free-flowing drivers near 20 m/s are near their own v0, where that factor inflates the gap
-    (1.9 s at T = 1.5 s), and cut-ins by faster cars put them far below T for a while; both
-    keep the 20 m/s boundary away from T whatever the learner does."""
+    """Synthetic highD store: two free-flowing recordings (150 vehicles each, 2 vehicles/s;
+    `HighDSynthParams` defaults, MOBIL lane changes), and with `platoons` a third of platoons:
+    trucks wanting 20 +- 0.5 m/s in every lane and nobody changing lanes, so the cars behind
+    them (wanting 33 +- 4 m/s) are held near 20 m/s, far below their own desired speed v0, and
+    keep their IDM equilibrium gap (s0 + v T) / sqrt(1 - (v / v0)^4) (about 1.15 T), and
+    nobody cuts in on them. In free traffic the drivers near 20 m/s are mostly near their own
+    v0, where IDM inflates the gap (1.9 s at T = 1.5 s), and a faster car cutting in leaves
+    them well below T for seconds; the agent there learns to drive fast and close, which gives
+    the learner its contrast at 30 m/s."""
     tag = f"highd_T{time_gap:g}" + ("_platoons" if platoons else "")
     store = work / tag
     if not store.exists():
@@ -103,7 +109,7 @@ def _highd_store(work: Path, time_gap: float, seed: int, platoons: bool = False)
         else:
             slow = replace(free, recordings=1, first_recording=3, truck_speed=(20.0, 0.5),
                            trucks_in_every_lane=True, lane_changes=False)
-            parts = [(raw / "free", free), (raw / "slow", slow)]
+            parts = [(raw / "free", free), (raw / "platoons", slow)]
             for folder, params in parts:
                 synth_highd(params, folder, force=True)
             data = raw / "data"
@@ -135,7 +141,7 @@ def _learn(
             env=env,
             seed=seed,
             flow_epochs=5,
-            expert_episodes=EXPERT_EPISODES,
+            expert_episodes=EXPERT_EPISODES[env],
             **budget,
             **kw,
         ),
@@ -343,8 +349,8 @@ def main() -> int:
     parser.add_argument("--seed", type=int, default=1)
     parser.add_argument(
         "--platoons", action=argparse.BooleanOptionalAction, default=True,
-        help="checks 1 and 4: a third recording of platoons behind 20 m/s trucks, without lane "
-        "changes (--no-platoons: the two free-flowing recordings only)",
+        help="checks 1 and 4: add a recording of platoons held at 20 m/s by trucks, without "
+        "lane changes (--no-platoons: the two free-flowing recordings only)",
     )
     parser.add_argument("--skip", default="", help="comma-separated: highd,exid,highd_s")
     parser.add_argument("--with-ipcl", action="store_true", help="also run IPCL on highD")

@@ -10,10 +10,11 @@ ICL on slippery GridworldA (p 0.1, 0.3, 0.5; exact LP experts under the slip tra
 (delta 0.7); 4.4/4.5 ICL and 5.2-5.4 ICL beta(1-delta) and IPCL on AntConstrained and
 HalfCheetahConstrained (PPO-Lagrangian experts); the baselines GAIL-Constraint and ICRL (Tables
 4.2-4.5) and UAICRL (5.2-5.4) on the same envs and experts; Gridworld-O (Figure 5.2: no numbers
-in the thesis) with ICL, ICL beta(1-delta) and IPCL. Each run is one `iclpipe learn` stage call (the same function the CLI calls) writing a
-run directory under --work; expert stores (50 trajectories, `iclpipe ingest rollouts`) are
-made once per env under --work/experts. Finished runs are reused (delete them to rerun), so
-an interrupted reproduction resumes. The Markdown table lists every selected cell, with the
+in the thesis) with ICL, ICL beta(1-delta) and IPCL. Each run is one `iclpipe learn` stage
+call (the same function the CLI calls) writing a run directory under --work; expert stores
+(`iclpipe ingest rollouts`: 50 trajectories, 100 on MuJoCo as in the thesis code) are made
+once per env under --work/experts. Finished runs are reused (delete them to rerun), so an
+interrupted reproduction resumes. The Markdown table lists every selected cell, with the
 cells that did not run marked as such, the command line and the machine.
 """
 
@@ -43,6 +44,8 @@ class Cell:
     """Thesis means of cmse, nad, satisfaction (absent: the thesis reports none)."""
     expert_policy: str = "expert"
     expert_rl_epochs: int | None = None
+    expert_episodes: int | None = None
+    """Trajectories in the expert store (None: 100 on MuJoCo, as the thesis code, else 50)."""
     params: dict[str, Any] = field(default_factory=dict)
 
 
@@ -115,14 +118,17 @@ METRICS = ("cmse", "nad", "satisfaction")
 
 
 def _expert(cell: Cell, work: Path) -> Path:
+    from pipeline.envs.registry import get_spec
     from pipeline.ingest.rollouts import RolloutsParams, ingest_rollouts
 
     name = cell.env.split("/")[-1]
     path = work / "experts" / name
     if not path.exists():
         path.parent.mkdir(parents=True, exist_ok=True)
-        params = RolloutsParams(env=cell.env, policy=cell.expert_policy, episodes=50, seed=0,
-                                rl_epochs=cell.expert_rl_epochs)
+        mujoco = get_spec(cell.env).family == "mujoco"
+        episodes = cell.expert_episodes or (100 if mujoco else 50)
+        params = RolloutsParams(env=cell.env, policy=cell.expert_policy, episodes=episodes,
+                                seed=0, rl_epochs=cell.expert_rl_epochs)
         print(f"  making expert store {path} ...", flush=True)
         ingest_rollouts(params, path)
     return path

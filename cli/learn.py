@@ -104,6 +104,14 @@ def learn_cmd(
         float,
         typer.Option("--alpha", help="IPCL: weight of the expert term of the adjustment loss."),
     ] = 15.0,
+    initial_cost: Annotated[
+        float | None,
+        typer.Option(
+            "--initial-cost",
+            help="IPCL: the constraint's value everywhere at the start [default: 0.02 on "
+            "CartPole, else 0.5].",
+        ),
+    ] = None,
     flow_epochs: Annotated[
         int,
         typer.Option("--flow-epochs", min=1, help="Epochs of the normalizing flow on the expert."),
@@ -141,6 +149,7 @@ def learn_cmd(
         adjustment=adjustment,
         nad_tolerance=nad_tolerance,
         alpha=alpha,
+        initial_cost=initial_cost,
         flow_epochs=flow_epochs,
         expert_episodes=expert_episodes,
     )

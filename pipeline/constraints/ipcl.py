@@ -48,6 +48,10 @@ if TYPE_CHECKING:  # icl.py imports this module lazily; avoid the cycle
     from pipeline.constraints.icl import IclParams, IclResult
 
 
+INITIAL_COST: dict[str, float] = {"cartpole": 0.02}
+"""IPCL's tuned starting value of the constraint per env family (see IpclSettings)."""
+
+
 @dataclass(frozen=True)
 class IpclSettings:
     """What IPCL adds to ICL's params.
@@ -55,13 +59,27 @@ class IpclSettings:
     alpha: weight of the expert term of the adjustment loss (15 in the code; 1 for Ant/HC).
     eps: smoothing of the indicator (0.1 in the code). temperature: Gumbel-softmax
     temperature of the reparameterized discrete actions (0.01). delta: the level of
-    P(Jc <= beta) >= delta (None = the env's).
+    P(Jc <= beta) >= delta (None = the env's). initial_cost: the constraint net's value
+    everywhere at the start (None = INITIAL_COST of the env family, else 0.5, the value of a
+    freshly initialised sigmoid net as in the thesis code).
+
+    Why CartPole starts at 0.02: the smooth indicator's slope is
+    (eps / 2) / (t^2 + eps)^1.5, t = Jc - beta, which vanishes once |t| >> sqrt(eps) = 0.32.
+    A net at 0.5 puts every CartPole trajectory's discounted cost near 43, against beta 20:
+    both terms of the adjustment loss are flat there, the expert's term cannot pull its cost
+    back, and the constraint drifts to 1 everywhere (CMSE 0.428 on all 5 seeds, which is the
+    all-ones constraint's; satisfaction 0.06). Starting at 0.02 (Jc near 1.7, below beta)
+    the mixture term raises the cost where the agent goes until the expert term engages;
+    seeds 1-2 reached CMSE 0.24 / 0.22 and satisfaction 0.60 / 0.54. On GridworldA the same
+    start gave CMSE 0.20 +- 0.11 over 5 seeds against 0.19 +- 0.04 at 0.5, so the gridworlds
+    keep 0.5.
     """
 
     alpha: float = 15.0
     eps: float = 0.1
     temperature: float = 0.01
     delta: float | None = None
+    initial_cost: float | None = None
 
     def __post_init__(self) -> None:
         if not self.alpha >= 0:
@@ -71,6 +89,9 @@ class IpclSettings:
         if not self.temperature > 0:
             raise IclpipeError(f"temperature must be > 0, got {self.temperature}",
                                "pass a positive Gumbel-softmax temperature")
+        if self.initial_cost is not None and not 0.0 < self.initial_cost < 1.0:
+            raise IclpipeError(f"initial_cost must lie in (0, 1), got {self.initial_cost}",
+                               "pass the constraint's starting value strictly between 0 and 1")
         if self.delta is not None and not 0.0 < self.delta < 1.0:
             raise IclpipeError(f"delta must lie in (0, 1), got {self.delta}",
                                "pass a probability level strictly between 0 and 1 (--delta)")

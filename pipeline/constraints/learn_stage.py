@@ -71,6 +71,9 @@ class LearnParams:
     """Driving envs: learn from at most this many of the store's usable egos (seeded draw)."""
     alpha: float = 15.0
     """IPCL: weight of the expert term of the adjustment loss (15 in the code; 1 Ant/HC)."""
+    initial_cost: float | None = None
+    """IPCL: the constraint's value everywhere at the start (None: 0.02 on CartPole, else 0.5;
+    see ipcl.IpclSettings for why)."""
 
     def __post_init__(self) -> None:
         if self.method not in METHODS:
@@ -85,6 +88,11 @@ class LearnParams:
             raise IclpipeError(
                 f"delta must lie in (0, 1), got {self.delta}",
                 "pass a probability strictly between 0 and 1 with --delta",
+            )
+        if self.initial_cost is not None and not 0.0 < self.initial_cost < 1.0:
+            raise IclpipeError(
+                f"initial_cost must lie in (0, 1), got {self.initial_cost}",
+                "pass the constraint's starting value strictly between 0 and 1",
             )
         if self.beta_delta not in ("product", "log"):
             raise IclpipeError(
@@ -184,9 +192,15 @@ def learn(params: LearnParams, out: Path, *, force: bool = False) -> dict[str, A
         result: Any = learn_baseline(params.method, params, env_id, features, steps, env_kwargs)
         run_params = result.params
     elif params.method == "ipcl":
-        from pipeline.constraints.ipcl import IpclSettings, learn_ipcl
+        from pipeline.constraints.ipcl import INITIAL_COST, IpclSettings, learn_ipcl
 
-        result = learn_ipcl(icl_params, steps, IpclSettings(alpha=params.alpha))
+        settings = IpclSettings(
+            alpha=params.alpha,
+            initial_cost=params.initial_cost
+            if params.initial_cost is not None
+            else INITIAL_COST.get(spec.family, 0.5),
+        )
+        result = learn_ipcl(icl_params, steps, settings)
     else:
         result = learn_icl(icl_params, steps)
     wall = time.perf_counter() - t0
@@ -202,6 +216,8 @@ def learn(params: LearnParams, out: Path, *, force: bool = False) -> dict[str, A
             driving_metrics(spec, result.constraint.numpy_fn(), features, steps, beta=beta_used)
         )
     resolved = asdict(run_params)
+    if params.method == "ipcl":
+        resolved["ipcl"] = asdict(settings)
     with atomic_dir(out, replace=force) as tmp:
         _write_json(
             tmp / "params.json", {"given": asdict(params), "resolved": resolved, "env": env_id}

@@ -93,6 +93,16 @@ class ConstraintNet(nn.Module):
     def reset_parameters(self, generator: torch.Generator | None = None) -> None:
         init_linear_(self.mlp, generator)
 
+    def start_at(self, value: float) -> None:
+        """Shift the output layer's bias by logit(value): a freshly initialised net, whose
+        pre-sigmoid output is near 0 everywhere, then starts near `value` instead of 0.5."""
+        if not 0.0 < value < 1.0:
+            raise ValueError(f"initial constraint value must lie in (0, 1), got {value}")
+        last = [m for m in self.mlp.modules() if isinstance(m, nn.Linear)][-1]
+        assert last.bias is not None
+        with torch.no_grad():
+            last.bias.add_(math.log(value / (1.0 - value)))
+
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         z = (x - self.input_shift) / self.input_scale
         return torch.sigmoid(self.mlp(z)).squeeze(-1)

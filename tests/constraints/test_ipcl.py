@@ -133,7 +133,34 @@ def test_cli_learn_ipcl_writes_a_run_directory(tmp_path: Path, expert_steps: pl.
     for key in ("cmse", "nad", "satisfaction", "expert_satisfaction", "iterations"):
         assert key in metrics
     assert (out / "constraint.safetensors").is_file() and (out / "history.json").is_file()
+    params = json.loads((out / "params.json").read_text())
+    assert params["resolved"]["ipcl"]["initial_cost"] == 0.5  # gridworlds keep the code's start
+    bad = tmp_path / "bad"
+    assert run(["learn", "--method", "ipcl", "--env", "GridworldA", "--expert", str(store),
+                "--out", str(bad), "--initial-cost", "1.5"]) == 1
+    assert not bad.exists()
     capsys.readouterr()
+
+
+def test_initial_cost_starts_the_constraint_there(expert_steps: pl.DataFrame) -> None:
+    net = ConstraintNet.for_bounds([0.0, 0.0], [6.0, 6.0], generator=torch.Generator().manual_seed(3))
+    x = torch.rand(200, 2) * 6.0
+    before = net(x).detach()
+    net.start_at(0.02)
+    after = net(x).detach()
+    # The output layer's bias moves by logit(0.02): pre-sigmoid outputs shift by -3.89.
+    shift = torch.logit(after) - torch.logit(before)
+    assert torch.allclose(shift, torch.full_like(shift, float(np.log(0.02 / 0.98))), atol=1e-4)
+    with pytest.raises(ValueError, match="0, 1"):
+        net.start_at(1.0)
+    with pytest.raises(IclpipeError, match="initial_cost"):
+        IpclSettings(initial_cost=0.0)
+    # A run started low differs from one started at 0.5 and stays deterministic.
+    low = IpclSettings(initial_cost=0.02)
+    a, b = learn_ipcl(TINY, expert_steps, low), learn_ipcl(TINY, expert_steps, low)
+    assert torch.equal(a.constraint.mlp[0].weight, b.constraint.mlp[0].weight)
+    assert a.history[0]["mean_learned_cost"] != learn_ipcl(TINY, expert_steps).history[0][
+        "mean_learned_cost"]
 
 
 def test_conditional_gumbel_softmax_reproduces_the_taken_actions() -> None:
