@@ -26,8 +26,8 @@ Checks, each printed with its numbers and PASS/FAIL:
    with the alpha 0.01 stop (Table 6.11's HighD row); --icl-iterations x --icl-rl-epochs per
    round, --icl-episodes rollouts of each round's agent on the nominal store's egos.
 
-Each learning run uses all of the store's usable highD egos, or 60 exiD lane changes (the
-thesis's experts had 50 trajectories; see EXPERT_EPISODES), and fits the flow for 5 epochs. The default budget keeps a run to a few CPU
+Each learning run uses 60 of the store's usable egos or lane changes (the thesis's experts had
+50 trajectories; see EXPERT_EPISODES) and fits the flow for 5 epochs. The default budget keeps a run to a few CPU
 minutes: highD 6 ICL iterations x 30 PPO epochs (snapshots every 15; the learn stage's tuned
 highD forward step, see IclParams) and 20 x 20 adjustment steps; exiD 3 x 20 PPO-Lagrangian
 epochs and 20 x 20 steps. --thesis-budget runs the learn stage's defaults instead (highD
@@ -61,11 +61,11 @@ from pipeline.ingest.synthetic_highd import HighDSynthParams, synth_highd  # noq
 from pipeline.store import Store  # noqa: E402
 
 TOLERANCE = 0.2
-EXPERT_EPISODES: dict[str, int | None] = {"HighDCarFollowing": None, "ExiDLaneChange": 60}
-"""Expert trajectories per run: highD all of the store's usable egos (450), exiD 60 lane
-changes drawn from the store (the thesis used 50). With beta 0.1, 60 highD egos let a single
-one whose track starts just after a cut-in (0.3 of discounted cost below 1.1 s near 20 m/s)
-pull the 20 m/s boundary down to 1.14 s on some draws; over all egos its weight is a seventh."""
+EXPERT_EPISODES = 60
+"""Expert trajectories per run, drawn from the store's usable egos or lane changes (the thesis
+used 50). With beta 0.1 one ego whose track starts just after a cut-in can pull the 20 m/s
+ceiling down to 1.14 s on some draws; learning from all 450 highD egos keeps the ceiling at
+1.43 s but took 3.7 times as long and learned 0.67 / 0.83 s at 20 m/s (seeds 1 / 2)."""
 DATA_SEED = 3
 """Seed of the synthetic recordings (the learning seed is --seed)."""
 SMALL_BUDGET = {
@@ -141,7 +141,7 @@ def _learn(
             env=env,
             seed=seed,
             flow_epochs=5,
-            expert_episodes=EXPERT_EPISODES[env],
+            expert_episodes=EXPERT_EPISODES,
             **budget,
             **kw,
         ),
