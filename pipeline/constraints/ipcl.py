@@ -69,10 +69,10 @@ class IpclSettings:
     both terms of the adjustment loss are flat there, the expert's term cannot pull its cost
     back, and the constraint drifts to 1 everywhere (CMSE 0.428 on all 5 seeds, which is the
     all-ones constraint's; satisfaction 0.06). Starting at 0.02 (Jc near 1.7, below beta)
-    the mixture term raises the cost where the agent goes until the expert term engages;
-    seeds 1-2 reached CMSE 0.24 / 0.22 and satisfaction 0.60 / 0.54. On GridworldA the same
-    start gave CMSE 0.20 +- 0.11 over 5 seeds against 0.19 +- 0.04 at 0.5, so the gridworlds
-    keep 0.5.
+    the mixture term raises the cost where the agent goes until the expert term engages:
+    over 5 seeds CMSE 0.236 +- 0.021 and satisfaction 0.51 +- 0.09 (NAD 4.66 against 4.72).
+    On GridworldA a start near 0.02 gave CMSE 0.20 +- 0.11 over 5 seeds against 0.19 +- 0.04
+    at 0.5, so the gridworlds keep 0.5.
     """
 
     alpha: float = 15.0
