@@ -6,12 +6,12 @@
 Checks, each printed with its numbers and PASS/FAIL:
 1. highD ICL (beta 0.1 on speed, gap_front): synthetic recordings whose IDM drivers keep the
    time gap T (two free-flowing recordings and one of platoons held at 20 m/s without lane
-   changes, see `_highd_store`; --no-platoons leaves the platoons out); the learned boundary's implied time gap
-   (gap / speed where the cost falls below 0.5 for good) at 20 and 30 m/s must lie within 20%
-   of T. Printed beside it: the ceiling,
-   the highest boundary near each speed that keeps the expert's mean discounted cost within
-   beta (`driving.time_gap_ceiling`; below 0.8 T the check cannot pass on this data), the
-   learned cost at zero gap and the agent's and expert's satisfaction.
+   changes, see `_highd_store`; --no-platoons leaves the platoons out); the learned
+   boundary's implied time gap (gap / speed where the cost falls below 0.5 for good) at 20
+   and 30 m/s must lie within 20% of T. Printed beside it: the ceiling, the highest boundary
+   near each speed that keeps the expert's mean discounted cost within beta
+   (`driving.time_gap_ceiling`; below 0.8 T the check cannot pass on this data), the learned
+   cost at zero gap and the agent's and expert's satisfaction.
 2. exiD ICL (beta 5 on target_lane_distance, action_lateral_velocity): the mean cost of moving
    away from the target lane when far from it (Figure 4.20's top-right and bottom-left
    quadrants, |d| in [2, 6] m, |v| in [0.5, 3] m/s) must exceed 0.5 and the mean cost of
@@ -27,11 +27,11 @@ Checks, each printed with its numbers and PASS/FAIL:
    round, --icl-episodes rollouts of each round's agent on the nominal store's egos.
 
 Each learning run uses 60 of the store's usable egos or lane changes (the thesis's experts had
-50 trajectories; see EXPERT_EPISODES) and fits the flow for 5 epochs. The default budget keeps a run to a few CPU
-minutes: highD 6 ICL iterations x 30 PPO epochs (snapshots every 15; the learn stage's tuned
-highD forward step, see IclParams) and 20 x 20 adjustment steps; exiD 3 x 20 PPO-Lagrangian
-epochs and 20 x 20 steps. --thesis-budget runs the learn stage's defaults instead (highD
-6 x 30 and 25 x 25, exiD 5 x 50 and 25 x 25).
+50 trajectories; see EXPERT_EPISODES) and fits the flow for 5 epochs. The default budget keeps
+a run to a few CPU minutes: highD 6 ICL iterations x 30 PPO epochs (snapshots every 15; the
+learn stage's tuned highD forward step, see IclParams) and 20 x 20 adjustment steps; exiD
+3 x 20 PPO-Lagrangian epochs and 20 x 20 steps. --thesis-budget runs the learn stage's defaults
+instead (highD 6 x 30 and 25 x 25, exiD 5 x 50 and 25 x 25).
 """
 
 from __future__ import annotations
