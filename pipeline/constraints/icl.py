@@ -34,7 +34,7 @@ import torch
 from pipeline.constraints.driving_data import NOMINAL_PPO
 from pipeline.constraints.flow import fit_flow
 from pipeline.constraints.forward_rl import lp_policy, ppo_policy, soft_policy_under
-from pipeline.constraints.ipcl import INITIAL_COST, IpclSettings
+from pipeline.constraints.ipcl import IpclSettings
 from pipeline.constraints.losses import (
     Hinge,
     icl_adjustment_loss,
@@ -443,11 +443,8 @@ def _learn(p: IclParams, given: IclParams, expert_steps: pl.DataFrame,
     mixture: PolicyMixture[RolloutPolicy] = PolicyMixture(flow, expert_points, weighting=p.mixture,
                                                    offset=p.mixture_offset)
     constraint = _new_constraint(spec, features, grid, expert, p.seed)
-    if ipcl is not None:
-        start = ipcl.initial_cost if ipcl.initial_cost is not None else INITIAL_COST.get(
-            spec.family, 0.5)
-        if start != 0.5:
-            constraint.start_at(start)
+    if ipcl is not None and ipcl.start(spec.family) != 0.5:
+        constraint.start_at(ipcl.start(spec.family))
     optimizer = torch.optim.Adam(constraint.parameters(), lr=p.constraint_lr)
     rollout = _rollout_fn(spec, columns, env_kwargs)
     multiplier = 0.0

@@ -81,6 +81,11 @@ class IpclSettings:
     delta: float | None = None
     initial_cost: float | None = None
 
+    def start(self, family: str) -> float:
+        """The constraint's starting value on an env of `family`."""
+        return self.initial_cost if self.initial_cost is not None else INITIAL_COST.get(
+            family, 0.5)
+
     def __post_init__(self) -> None:
         if not self.alpha >= 0:
             raise IclpipeError(f"alpha must be >= 0, got {self.alpha}", "pass alpha >= 0")

@@ -17,7 +17,7 @@ from __future__ import annotations
 
 import json
 import time
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 from typing import Any, Literal
 
@@ -192,14 +192,10 @@ def learn(params: LearnParams, out: Path, *, force: bool = False) -> dict[str, A
         result: Any = learn_baseline(params.method, params, env_id, features, steps, env_kwargs)
         run_params = result.params
     elif params.method == "ipcl":
-        from pipeline.constraints.ipcl import INITIAL_COST, IpclSettings, learn_ipcl
+        from pipeline.constraints.ipcl import IpclSettings, learn_ipcl
 
-        settings = IpclSettings(
-            alpha=params.alpha,
-            initial_cost=params.initial_cost
-            if params.initial_cost is not None
-            else INITIAL_COST.get(spec.family, 0.5),
-        )
+        given = IpclSettings(alpha=params.alpha, initial_cost=params.initial_cost)
+        settings = replace(given, initial_cost=given.start(spec.family))
         result = learn_ipcl(icl_params, steps, settings)
     else:
         result = learn_icl(icl_params, steps)
