@@ -139,12 +139,11 @@ def synth_highd_cmd(
     """Write synthetic highD recordings (IDM/MOBIL traffic) in the exact official format."""
     from pipeline.ingest.synthetic_highd import HighDSynthParams, synth_highd
 
-    defaults = HighDSynthParams()
     params = HighDSynthParams(
         recordings=recordings, vehicles=vehicles, seed=seed, time_gap=time_gap,
         first_recording=first_recording, flow=flow, trucks_in_every_lane=trucks_in_every_lane,
-        lane_changes=lane_changes, car_speed=car_speed or defaults.car_speed,
-        truck_speed=truck_speed or defaults.truck_speed,
+        lane_changes=lane_changes, car_speed=car_speed or HighDSynthParams.car_speed,
+        truck_speed=truck_speed or HighDSynthParams.truck_speed,
     )
     _synth_report(synth_highd(params, out, force=force), json_out)
 

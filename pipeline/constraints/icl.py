@@ -443,7 +443,7 @@ def _learn(p: IclParams, given: IclParams, expert_steps: pl.DataFrame,
     mixture: PolicyMixture[RolloutPolicy] = PolicyMixture(flow, expert_points, weighting=p.mixture,
                                                    offset=p.mixture_offset)
     constraint = _new_constraint(spec, features, grid, expert, p.seed)
-    if ipcl is not None and ipcl.start(spec.family) != 0.5:
+    if ipcl is not None:  # a start of 0.5 adds logit(0.5) = 0: the net is left as it is
         constraint.start_at(ipcl.start(spec.family))
     optimizer = torch.optim.Adam(constraint.parameters(), lr=p.constraint_lr)
     rollout = _rollout_fn(spec, columns, env_kwargs)
