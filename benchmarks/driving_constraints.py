@@ -1,12 +1,13 @@
 """Constraint learning and feature selection on synthetic driving data (issue 8 must-holds).
 
     python benchmarks/driving_constraints.py [--time-gap 1.5] [--work DIR] [--skip exid,...]
-                                             [--no-platoons] [--with-ipcl] [--thesis-budget]
+                                             [--traffic platoons|mixed|free] [--with-ipcl]
+                                             [--thesis-budget]
 
 Checks, each printed with its numbers and PASS/FAIL:
 1. highD ICL (beta 0.1 on speed, gap_front): synthetic recordings whose IDM drivers keep the
-   time gap T (two free-flowing recordings and one of platoons held at 20 m/s without lane
-   changes, see `_highd_store`; --no-platoons leaves the platoons out); the learned
+   time gap T (by default two recordings of platoons held at 20 and 30 m/s without lane
+   changes; --traffic picks another store, see `_highd_store`); the learned
    boundary's implied time gap (gap / speed where the cost falls below 0.5 for good) at 20
    and 30 m/s must lie within 20% of T. Printed beside it: the ceiling, the highest boundary
    near each speed that keeps the expert's mean discounted cost within beta
@@ -89,33 +90,54 @@ KS_EPISODES = 200
 """Egos driven for each HighD-S store (expert replay and nominal agent)."""
 
 
-def _highd_store(work: Path, time_gap: float, seed: int, platoons: bool = False) -> Path:
-    """Synthetic highD store: two free-flowing recordings (150 vehicles each, 2 vehicles/s;
-    `HighDSynthParams` defaults, MOBIL lane changes), and with `platoons` a third of platoons:
-    trucks wanting 20 +- 0.5 m/s in every lane and nobody changing lanes, so the cars behind
-    them (wanting 33 +- 4 m/s) are held near 20 m/s, far below their own desired speed v0, and
-    keep their IDM equilibrium gap (s0 + v T) / sqrt(1 - (v / v0)^4) (about 1.15 T), and
-    nobody cuts in on them. In free traffic the drivers near 20 m/s are mostly near their own
-    v0, where IDM inflates the gap (1.9 s at T = 1.5 s), and a faster car cutting in leaves
-    them well below T for seconds; the agent there learns to drive fast and close, which gives
-    the learner its contrast at 30 m/s."""
-    tag = f"highd_T{time_gap:g}" + ("_platoons" if platoons else "")
+TRAFFIC = ("platoons", "mixed", "free")
+"""Stores of checks 1 and 4 (`_highd_store`); the first is the default."""
+
+
+def _highd_store(
+    work: Path, time_gap: float, seed: int, traffic: str = "free", lane_changes: bool = True
+) -> Path:
+    """Synthetic highD store whose IDM drivers all want the time gap T.
+
+    - "free": two free-flowing recordings (150 vehicles each, 2 vehicles/s, `HighDSynthParams`
+      defaults; MOBIL lane changes unless `lane_changes` is False). Check 3's store.
+    - "mixed": those two and a third of platoons held at 20 m/s (below).
+    - "platoons" (checks 1 and 4): two recordings of platoons and nobody changing lanes, one
+      behind trucks wanting 20 +- 0.5 m/s in every lane (cars wanting 33 +- 4 m/s), one behind
+      trucks wanting 30 +- 0.5 m/s (cars wanting 40 +- 3 m/s).
+
+    Why platoons: held far below their own desired speed v0, IDM drivers keep their
+    equilibrium gap (s0 + v T) / sqrt(1 - (v / v0)^4), within ~15% above v T at the two check
+    speeds, and nobody cuts in on them. In free traffic the drivers near 20 m/s are mostly near
+    their own v0, where IDM inflates the gap (1.9 s at T = 1.5 s); a faster car cutting in
+    leaves a driver well below T for seconds, and with beta 0.1 one such ego among 60 pulls
+    the data's 20 m/s ceiling down to 1.14 s; and the agent's largest departure from the
+    drivers is driving above their desired speeds, which the learner explains with a speed
+    limit instead of a gap (without lane changes: no 20 m/s boundary, 0.94 s at 30 m/s, seed
+    1). Behind a platoon the agent can only gain by closing the gap, so the gap is what
+    separates it from the expert."""
+    if traffic not in TRAFFIC:
+        raise ValueError(f"traffic must be one of {TRAFFIC}, not {traffic!r}")
+    tag = f"highd_T{time_gap:g}" + ("" if traffic == "free" else f"_{traffic}")
+    if traffic != "platoons" and not lane_changes:
+        tag += "_nolc"
     store = work / tag
     if not store.exists():
         raw = work / f"{tag}_raw"
-        free = HighDSynthParams(recordings=2, vehicles=150, seed=seed, time_gap=time_gap, flow=2.0)
-        if not platoons:
-            synth_highd(free, raw, force=True)
+        free = HighDSynthParams(recordings=2, vehicles=150, seed=seed, time_gap=time_gap,
+                                flow=2.0, lane_changes=lane_changes)
+        at20 = replace(free, recordings=1, first_recording=3, truck_speed=(20.0, 0.5),
+                       trucks_in_every_lane=True, lane_changes=False)
+        at30 = replace(at20, first_recording=4, truck_speed=(30.0, 0.5), car_speed=(40.0, 3.0))
+        parts = {"free": [free], "mixed": [free, at20], "platoons": [at20, at30]}[traffic]
+        if len(parts) == 1:
+            synth_highd(parts[0], raw, force=True)
         else:
-            slow = replace(free, recordings=1, first_recording=3, truck_speed=(20.0, 0.5),
-                           trucks_in_every_lane=True, lane_changes=False)
-            parts = [(raw / "free", free), (raw / "platoons", slow)]
-            for folder, params in parts:
-                synth_highd(params, folder, force=True)
             data = raw / "data"
-            data.mkdir(exist_ok=True)
-            for folder, _ in parts:
-                for f in folder.glob("[0-9][0-9]_*.csv"):
+            data.mkdir(parents=True, exist_ok=True)
+            for i, params in enumerate(parts):
+                synth_highd(params, raw / f"part{i}", force=True)
+                for f in (raw / f"part{i}").glob("[0-9][0-9]_*.csv"):
                     (data / f.name).write_bytes(f.read_bytes())
             raw = data
         ingest_highd(HighDIngestParams(data_dir=str(raw)), store)
@@ -161,9 +183,10 @@ def _s(x: float | None, unit: str = " s") -> str:
 
 
 def check_highd(
-    work: Path, time_gap: float, seed: int, budget: dict[str, Any], platoons: bool
+    work: Path, time_gap: float, seed: int, budget: dict[str, Any], traffic: str,
+    lane_changes: bool,
 ) -> tuple[bool, dict[str, Any]]:
-    store = _highd_store(work, time_gap, DATA_SEED, platoons)
+    store = _highd_store(work, time_gap, DATA_SEED, traffic, lane_changes)
     m = _learn(store, "HighDCarFollowing", work / f"run_{store.name}_icl", seed, budget)
     gaps, ceiling = m["implied_time_gap"], m["time_gap_ceiling"]
     errors: dict[str, float | None] = {
@@ -318,9 +341,10 @@ def check_highd_s(
 
 
 def run_ipcl(
-    work: Path, time_gap: float, seed: int, budget: dict[str, Any], platoons: bool
+    work: Path, time_gap: float, seed: int, budget: dict[str, Any], traffic: str,
+    lane_changes: bool,
 ) -> dict[str, Any]:
-    store = _highd_store(work, time_gap, DATA_SEED, platoons)
+    store = _highd_store(work, time_gap, DATA_SEED, traffic, lane_changes)
     out = {}
     for delta in (0.5, 0.9):
         m = _learn(
@@ -348,9 +372,14 @@ def main() -> int:
     parser.add_argument("--time-gap", type=float, default=1.5)
     parser.add_argument("--seed", type=int, default=1)
     parser.add_argument(
-        "--platoons", action=argparse.BooleanOptionalAction, default=True,
-        help="checks 1 and 4: add a recording of platoons held at 20 m/s by trucks, without "
-        "lane changes (--no-platoons: the two free-flowing recordings only)",
+        "--traffic", choices=TRAFFIC, default=TRAFFIC[0],
+        help="checks 1 and 4's store: platoons held at 20 and 30 m/s without lane changes "
+        "(default), mixed (two free-flowing recordings and the 20 m/s platoons) or free",
+    )
+    parser.add_argument(
+        "--lane-changes", action=argparse.BooleanOptionalAction, default=True,
+        help="mixed and free traffic: let the free-flowing recordings' drivers change lanes "
+        "(MOBIL)",
     )
     parser.add_argument("--skip", default="", help="comma-separated: highd,exid,highd_s")
     parser.add_argument("--with-ipcl", action="store_true", help="also run IPCL on highD")
@@ -379,7 +408,8 @@ def main() -> int:
     passed: dict[str, bool] = {}
     if "highd" not in skip:
         passed["highd_time_gap"], results["highd"] = check_highd(
-            args.work, args.time_gap, args.seed, budget["highd"], args.platoons
+            args.work, args.time_gap, args.seed, budget["highd"], args.traffic,
+            args.lane_changes,
         )
     if "exid" not in skip:
         passed["exid_quadrants"], results["exid"] = check_exid(args.work, args.seed, budget["exid"])
@@ -395,7 +425,8 @@ def main() -> int:
         )
     if args.with_ipcl:
         results["ipcl"] = run_ipcl(
-            args.work, args.time_gap, args.seed, budget["highd"], args.platoons
+            args.work, args.time_gap, args.seed, budget["highd"], args.traffic,
+            args.lane_changes,
         )
     (args.work / "summary.json").write_text(
         json.dumps({"passed": passed, "results": results}, indent=2, default=str) + "\n"

@@ -108,8 +108,8 @@ def learn_cmd(
         float | None,
         typer.Option(
             "--initial-cost",
-            help="IPCL: the constraint's value everywhere at the start [default: 0.02 on "
-            "CartPole, else 0.5].",
+            help="ICL/IPCL: the constraint's value everywhere at the start [default: ICL "
+            "0.001 on highD, IPCL 0.02 on CartPole, else 0.5].",
         ),
     ] = None,
     flow_epochs: Annotated[

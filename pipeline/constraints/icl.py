@@ -75,7 +75,8 @@ THESIS_SETTINGS: dict[str, dict[str, Any]] = {
              "hinge": "mean", "rl_algorithm": "lagrangian"},
 }
 for _family in THESIS_SETTINGS.values():
-    _family.update(rl_preset="thesis", keep_best=False, mixture_cap=0.0)
+    # The code's networks start at sigmoid(~0) = 0.5 everywhere.
+    _family.update(rl_preset="thesis", keep_best=False, mixture_cap=0.0, initial_cost=0.5)
 
 # ... and this project's defaults, tuned to meet the thesis's numbers within the time limits
 # (IclParams' docstring says what departs and why).
@@ -89,7 +90,7 @@ TUNED_SETTINGS: dict[str, dict[str, Any]] = {
     "mujoco": dict(THESIS_SETTINGS["mujoco"]),
     "highway": dict(THESIS_SETTINGS["highway"]),
     "highd": {**THESIS_SETTINGS["highd"], "iterations": 6, "rl_epochs": 30, "snapshot_every": 15,
-              "rl_overrides": tuple(NOMINAL_PPO.items())},
+              "rl_overrides": tuple(NOMINAL_PPO.items()), "initial_cost": 1e-3},
     "exid": dict(THESIS_SETTINGS["exid"]),
 }
 _FAMILY_GRID: dict[str, MetricGrid] = {
@@ -123,7 +124,9 @@ class IclParams:
     each outer step on `mixture_trajectories` freshly drawn mixture trajectories. penalty:
     lambda of eq. 4.20. hinge: "per_trajectory" | "mean". eval_episodes: agent trajectories for
     NAD / satisfaction (the thesis used as many as the expert had, 50). rl_overrides: extra
-    PPOParams fields as (name, value) pairs, applied last.
+    PPOParams fields as (name, value) pairs, applied last. initial_cost: the constraint net's
+    value everywhere at the start, in (0, 1) (the family's; IPCL runs use
+    IpclSettings.initial_cost instead).
 
     settings: "thesis" resolves the None fields from THESIS_SETTINGS, the thesis code's
     values (PPO-penalty with lambda 0 and per-trajectory projection at lr 2.5e-5, 500/300 PPO
@@ -167,6 +170,14 @@ class IclParams:
       iterations' agents exceed the drivers' speeds, the constraint first learns a speed limit,
       and the later agents, held below it, close in on the vehicle ahead, which draws the gap
       boundary (implied time gap at 30 m/s 1.29 s after 6 iterations; after 3 it had none).
+    - initial_cost 1e-3 on highD (the constraint's value everywhere before the first
+      adjustment; 0.5 elsewhere, the code's untrained net). Why: with beta 0.1 and gamma 0.99
+      the expert's discounted cost may hold about beta (1 - gamma) = 1e-3 per step; a net at
+      0.5 puts it near 50, the first adjustment's penalty term (loss ~650) then drives the
+      sigmoid to ~0 everywhere, and where the agent follows as closely as the drivers do,
+      the flat sigmoid never rises again (no boundary at 20 or 30 m/s, synthetic T = 1.5 s,
+      platoon store, seed 1). Started at 1e-3, seeds 1 and 2 put the boundary at 1.59 / 1.57 s
+      (20 m/s) and 1.63 / 1.65 s (30 m/s), against none / 1.07 s and none / 1.26 s from 0.5.
     - IPCL (ipcl.learn_ipcl) uses PPO with the PCRL hook wherever it uses PPO; its mixture
       offset is 1e-3 as in the IPCL code, and the reparameterized actions reproduce the taken
       ones (conditional Gumbel noise; see ipcl.conditional_gumbel_softmax).
@@ -204,6 +215,7 @@ class IclParams:
     rl_preset: Literal["thesis", "fast"] | None = None
     keep_best: bool | None = None
     mixture_cap: float | None = None
+    initial_cost: float | None = None
     rl_overrides: tuple[tuple[str, Any], ...] = field(default=())
     eval_episodes: int = 50
     nad_combine: Combine = "sum"
@@ -252,6 +264,9 @@ class IclParams:
             if getattr(self, name) < 1:
                 raise IclpipeError(f"{name} must be >= 1, got {getattr(self, name)}",
                                    f"pass a positive {name}")
+        if self.initial_cost is not None and not 0.0 < self.initial_cost < 1.0:
+            raise IclpipeError(f"initial_cost must lie in (0, 1), got {self.initial_cost}",
+                               "pass the constraint's starting value strictly between 0 and 1")
         for name in ("constraint_lr", "flow_lr", "multiplier_lr"):
             if not getattr(self, name) > 0:
                 raise IclpipeError(f"{name} must be > 0, got {getattr(self, name)}",
@@ -292,6 +307,7 @@ class IclParams:
             rl_preset=pick("rl_preset"),
             keep_best=pick("keep_best"),
             mixture_cap=pick("mixture_cap"),
+            initial_cost=pick("initial_cost"),
             # The family's PPO overrides first, the caller's on top (idempotent when resolved twice).
             rl_overrides=tuple({**dict(d.get("rl_overrides", ())), **dict(self.rl_overrides)}.items()),
         )
@@ -443,8 +459,9 @@ def _learn(p: IclParams, given: IclParams, expert_steps: pl.DataFrame,
     mixture: PolicyMixture[RolloutPolicy] = PolicyMixture(flow, expert_points, weighting=p.mixture,
                                                    offset=p.mixture_offset)
     constraint = _new_constraint(spec, features, grid, expert, p.seed)
-    if ipcl is not None:  # a start of 0.5 adds logit(0.5) = 0: the net is left as it is
-        constraint.start_at(ipcl.start(spec.family))
+    # A start of 0.5 adds logit(0.5) = 0 to the bias, leaving the net as it is.
+    assert p.initial_cost is not None
+    constraint.start_at(p.initial_cost)
     optimizer = torch.optim.Adam(constraint.parameters(), lr=p.constraint_lr)
     rollout = _rollout_fn(spec, columns, env_kwargs)
     multiplier = 0.0

@@ -208,5 +208,7 @@ def learn_ipcl(params: IclParams, expert_steps: pl.DataFrame,
                            "leave beta_delta off for IPCL")
     # The IPCL code added 1e-3 to every saved policy's weight so none drops out of the mixture.
     offset = params.mixture_offset if params.mixture_offset > 0 else 1e-3
-    return learn_icl(replace(params, delta=delta, mixture_offset=offset), expert_steps,
-                     on_iteration=on_iteration, ipcl=replace(settings, delta=delta))
+    # The constraint starts at IPCL's own starting value, not ICL's family default.
+    return learn_icl(replace(params, delta=delta, mixture_offset=offset,
+                             initial_cost=settings.start(params.spec.family)),
+                     expert_steps, on_iteration=on_iteration, ipcl=replace(settings, delta=delta))

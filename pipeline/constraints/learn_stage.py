@@ -72,8 +72,9 @@ class LearnParams:
     alpha: float = 15.0
     """IPCL: weight of the expert term of the adjustment loss (15 in the code; 1 Ant/HC)."""
     initial_cost: float | None = None
-    """IPCL: the constraint's value everywhere at the start (None: 0.02 on CartPole, else 0.5;
-    see ipcl.IpclSettings for why)."""
+    """ICL and IPCL: the constraint's value everywhere at the start (None: the env family's;
+    ICL 1e-3 on highD, else 0.5, see IclParams; IPCL 0.02 on CartPole, else 0.5, see
+    ipcl.IpclSettings)."""
 
     def __post_init__(self) -> None:
         if self.method not in METHODS:
@@ -158,6 +159,12 @@ def learn(params: LearnParams, out: Path, *, force: bool = False) -> dict[str, A
         raise IclpipeError(
             f"the expert store {store.path} has no steps", "pass a store with expert episodes"
         )
+    ipcl_settings = None
+    if params.method == "ipcl":
+        from pipeline.constraints.ipcl import IpclSettings
+
+        given = IpclSettings(alpha=params.alpha, initial_cost=params.initial_cost)
+        ipcl_settings = replace(given, initial_cost=given.start(spec.family))
     icl_params = IclParams(
         env_id=env_id,
         seed=params.seed,
@@ -177,6 +184,9 @@ def learn(params: LearnParams, out: Path, *, force: bool = False) -> dict[str, A
         snapshot_every=params.snapshot_every,
         episodes_per_epoch=20 if params.episodes_per_epoch is None else params.episodes_per_epoch,
         eval_episodes=params.eval_episodes,
+        # IPCL's start is IpclSettings' (its own family defaults).
+        initial_cost=(params.initial_cost if ipcl_settings is None
+                      else ipcl_settings.initial_cost),
         env_kwargs=env_kwargs,
         # The IPCL chapter's tables (IPCL and ICL w/ beta(1-delta), Table 5.3) combine
         # CartPole's per-action NADs by their mean, the ICL tables (4.3) by their sum.
@@ -192,11 +202,9 @@ def learn(params: LearnParams, out: Path, *, force: bool = False) -> dict[str, A
         result: Any = learn_baseline(params.method, params, env_id, features, steps, env_kwargs)
         run_params = result.params
     elif params.method == "ipcl":
-        from pipeline.constraints.ipcl import IpclSettings, learn_ipcl
+        from pipeline.constraints.ipcl import learn_ipcl
 
-        given = IpclSettings(alpha=params.alpha, initial_cost=params.initial_cost)
-        settings = replace(given, initial_cost=given.start(spec.family))
-        result = learn_ipcl(icl_params, steps, settings)
+        result = learn_ipcl(icl_params, steps, ipcl_settings)
     else:
         result = learn_icl(icl_params, steps)
     wall = time.perf_counter() - t0
@@ -212,8 +220,8 @@ def learn(params: LearnParams, out: Path, *, force: bool = False) -> dict[str, A
             driving_metrics(spec, result.constraint.numpy_fn(), features, steps, beta=beta_used)
         )
     resolved = asdict(run_params)
-    if params.method == "ipcl":
-        resolved["ipcl"] = asdict(settings)
+    if ipcl_settings is not None:
+        resolved["ipcl"] = asdict(ipcl_settings)
     with atomic_dir(out, replace=force) as tmp:
         _write_json(
             tmp / "params.json", {"given": asdict(params), "resolved": resolved, "env": env_id}

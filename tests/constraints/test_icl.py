@@ -104,6 +104,26 @@ def test_family_ppo_overrides_merge_under_the_callers() -> None:
     assert (thesis.rl_overrides, thesis.iterations) == ((), 3)
 
 
+def test_initial_cost_defaults_and_effect(expert_steps: pl.DataFrame) -> None:
+    # highD starts near beta (1 - gamma); everything else, and the thesis settings, at 0.5.
+    assert IclParams("iclpipe/HighDCarFollowing-v0").resolved().initial_cost == 1e-3
+    assert IclParams("iclpipe/HighDCarFollowing-v0", settings="thesis").resolved(
+        ).initial_cost == 0.5
+    assert IclParams(ENV).resolved().initial_cost == 0.5
+    assert IclParams("iclpipe/CartPoleMR-v0").resolved().initial_cost == 0.5
+    with pytest.raises(IclpipeError, match="initial_cost"):
+        IclParams(ENV, initial_cost=1.0)
+    # 0.5 is the untouched net (the family default, given explicitly: identical run) ...
+    half = learn_icl(replace(TINY, iterations=1), expert_steps)
+    same = learn_icl(replace(TINY, iterations=1, initial_cost=0.5), expert_steps)
+    assert without_time(half.metrics) == without_time(same.metrics)
+    # ... and a low start puts the expert's first costs there, deterministically.
+    low = replace(TINY, iterations=1, initial_cost=1e-3)
+    a, b = learn_icl(low, expert_steps), learn_icl(low, expert_steps)
+    assert without_time(a.metrics) == without_time(b.metrics)
+    assert a.history[0]["mean_learned_cost"] != half.history[0]["mean_learned_cost"]
+
+
 def test_nad_tolerance_stops_early(expert_steps: pl.DataFrame) -> None:
     result = learn_icl(replace(TINY, iterations=3, nad_tolerance=1e9), expert_steps)
     assert result.metrics["iterations"] == 1

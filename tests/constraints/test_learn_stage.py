@@ -75,6 +75,17 @@ def test_learn_icl_writes_run_dir(expert: Path, tmp_path: Path, capsys: pytest.C
     assert len(lineage["inputs"]["expert"]["sha256"]) == 64 and lineage["code_version"]
     assert run(["evaluate", str(out), "--json"]) == 0
     assert json.loads(capsys.readouterr().out)["cmse"] == metrics["cmse"]
+    assert json.loads((out / "params.json").read_text())["resolved"]["initial_cost"] == 0.5
+
+
+def test_learn_icl_initial_cost_is_used_and_recorded(expert: Path, tmp_path: Path) -> None:
+    out = tmp_path / "low"
+    assert run(["learn", "--env", ENV, "--expert", str(expert), "--out", str(out), "--initial-cost", "0.01", *TINY]) == 0
+    params = json.loads((out / "params.json").read_text())
+    assert params["given"]["initial_cost"] == 0.01 and params["resolved"]["initial_cost"] == 0.01
+    bad = tmp_path / "bad"
+    assert run(["learn", "--env", ENV, "--expert", str(expert), "--out", str(bad), "--initial-cost", "0", *TINY]) == 1
+    assert not bad.exists()
 
 
 def test_learn_is_deterministic(expert: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
