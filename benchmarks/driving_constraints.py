@@ -64,9 +64,9 @@ from pipeline.store import Store  # noqa: E402
 TOLERANCE = 0.2
 EXPERT_EPISODES = 60
 """Expert trajectories per run, drawn from the store's usable egos or lane changes (the thesis
-used 50). With beta 0.1 one ego whose track starts just after a cut-in can pull the 20 m/s
-ceiling down to 1.14 s on some draws; learning from all 450 highD egos keeps the ceiling at
-1.43 s but took 2.6-3.7 times as long and learned 0.67 / 0.83 s at 20 m/s (seeds 1 / 2)."""
+used 50). On the platoon store every draw (learning seeds 1-5) leaves the data's ceiling at
+1.65-1.70 s at both check speeds. On the mixed store with lane changes, one ego whose track
+starts just after a cut-in pulled the 20 m/s ceiling down to 1.14 s on some draws."""
 DATA_SEED = 3
 """Seed of the synthetic recordings (the learning seed is --seed)."""
 SMALL_BUDGET = {
