@@ -176,8 +176,10 @@ class IclParams:
       0.5 puts it near 50, the first adjustment's penalty term (loss ~650) then drives the
       sigmoid to ~0 everywhere, and where the agent follows as closely as the drivers do,
       the flat sigmoid never rises again (no boundary at 20 or 30 m/s, synthetic T = 1.5 s,
-      platoon store, seed 1). Started at 1e-3, seeds 1 and 2 put the boundary at 1.59 / 1.57 s
-      (20 m/s) and 1.63 / 1.65 s (30 m/s), against none / 1.07 s and none / 1.26 s from 0.5.
+      platoon store, seed 1). Started at 1e-3, seeds 1-4 put the boundary within 11% of T at
+      both 20 and 30 m/s (seed 5: none at 20 m/s), against none / 1.07 s and none / 1.26 s
+      from 0.5 (seeds 1 / 2, 20 m/s; docs/driving.md). The rule does not carry over to IPCL
+      (ipcl.IpclSettings): there 1e-3 left no highD boundary at delta 0.5 or 0.9.
     - IPCL (ipcl.learn_ipcl) uses PPO with the PCRL hook wherever it uses PPO; its mixture
       offset is 1e-3 as in the IPCL code, and the reparameterized actions reproduce the taken
       ones (conditional Gumbel noise; see ipcl.conditional_gumbel_softmax).

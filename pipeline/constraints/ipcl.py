@@ -72,7 +72,9 @@ class IpclSettings:
     the mixture term raises the cost where the agent goes until the expert term engages:
     over 5 seeds CMSE 0.236 +- 0.021 and satisfaction 0.51 +- 0.09 (NAD 4.66 against 4.72).
     On GridworldA a start near 0.02 gave CMSE 0.20 +- 0.11 over 5 seeds against 0.19 +- 0.04
-    at 0.5, so the gridworlds keep 0.5.
+    at 0.5, so the gridworlds keep 0.5. HighD keeps 0.5 too: ICL's highD start of 1e-3
+    (icl.IclParams) left IPCL no time-gap boundary (delta 0.5: none at 20 m/s, 0.81 s at
+    30 m/s; delta 0.9: the cost fell to ~1e-9 everywhere; seed 1, docs/driving.md).
     """
 
     alpha: float = 15.0
