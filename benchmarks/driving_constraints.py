@@ -118,7 +118,10 @@ def _highd_store(
     separates it from the expert."""
     if traffic not in TRAFFIC:
         raise ValueError(f"traffic must be one of {TRAFFIC}, not {traffic!r}")
-    tag = f"highd_T{time_gap:g}" + ("" if traffic == "free" else f"_{traffic}")
+    # Named apart from the earlier single "_platoons" store (free traffic and the 20 m/s
+    # platoons), so that a work folder from before is not reused for the wrong data.
+    suffix = {"free": "", "mixed": "_mixed", "platoons": "_platoons-20-30"}[traffic]
+    tag = f"highd_T{time_gap:g}{suffix}"
     if traffic != "platoons" and not lane_changes:
         tag += "_nolc"
     store = work / tag
