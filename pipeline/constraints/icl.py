@@ -84,9 +84,9 @@ TUNED_SETTINGS: dict[str, dict[str, Any]] = {
     "gridworld": {**THESIS_SETTINGS["gridworld"], "rl_algorithm": "lp", "rl_preset": "fast",
                   "rl_epochs": 150, "snapshot_every": 75, "keep_best": True,
                   "mixture_cap": 1.0},
-    "cartpole": {**THESIS_SETTINGS["cartpole"], "iterations": 5, "rl_epochs": 100,
-                 "snapshot_every": 50, "rl_preset": "fast", "keep_best": True,
-                 "mixture_cap": 1.0},
+    # CartPole runs the code's settings: 10 x 300 epochs fit the 15-minute limit, and the
+    # mixture cap that helps the gridworlds ruins CartPole (IclParams' docstring).
+    "cartpole": dict(THESIS_SETTINGS["cartpole"]),
     "mujoco": dict(THESIS_SETTINGS["mujoco"]),
     "highway": dict(THESIS_SETTINGS["highway"]),
     "highd": {**THESIS_SETTINGS["highd"], "iterations": 6, "rl_epochs": 30, "snapshot_every": 15,
@@ -148,20 +148,29 @@ class IclParams:
       where one exists, which meets P(Jc <= beta) >= delta; PCRL with PPO (rl_algorithm
       "penalty") left the agent crossing the unsafe row in all 10 iterations (GridworldA
       seed 1: CMSE 0.19, NAD 0.81, satisfaction 0.38). Other families use PPO.
-    - mixture_cap 1.0 (gridworld, CartPole): in the adjustment loss each mixture trajectory's
+    - mixture_cap 1.0 (gridworld): in the adjustment loss each mixture trajectory's
       Jc is clamped at mixture_cap * beta, so its cost is raised only until it is infeasible.
       Why: the unclamped -sum w Jc is unbounded, and 400 Adam steps per iteration keep pushing
       costs up on cells the expert also uses (the per-trajectory hinge only stops the expert's
       own Jc at beta), which the network generalizes to unvisited cells. GridworldA seed 1
       with the LP: CMSE 0.07 -> 0.60 over 10 iterations uncapped, 0.099 capped at 1.5 beta,
       0.082 at 1.2, 0.072 at 1.0 (NAD 0.54 / 0.12 / 0.16 / 0.12). 0 = no cap (the code).
-    - rl_preset "fast" (PPO runs: CartPole, IPCL): ppo.penalty_fast_defaults (reward penalty
+      CartPole keeps the code's uncapped loss. Its hinge is on the expert's mean Jc, and the
+      expert and the agents share most of the track, so only the hinge lowers the cost where
+      the expert drives; capped, the mixture term stops raising the cost once the agents are
+      infeasible, before the expert's Jc reaches beta, and the safe side keeps a cost near
+      0.45. CartPoleMR seed 1 with the code's 10 x 300 epochs: CMSE 0.191 capped, 0.007
+      uncapped (0.188 -> 0.007 over the 10 iterations; seed 2 0.010).
+    - rl_preset "fast" (gridworld PPO runs): ppo.penalty_fast_defaults (reward penalty
       0.2 on violating episodes, batched projection with a cost baseline at lr 3e-3, 4k FIFO
       buffer), which converges in ~150 gridworld epochs instead of 500.
-    - CartPole: 5 iterations x 100 PPO epochs, snapshots every 50 (thesis 10 x 300 / 150),
-      to fit one seed in 15 minutes on 2 cores.
-    - keep_best (PPO runs): return the best-return epoch's policy among those (second half of
-      training) whose rollouts met the constraint, as the IPCL code's early stopping did.
+    - CartPole: the code's settings (10 iterations x 300 PPO-penalty epochs, snapshots every
+      150, no cap, no early stopping), ~10 minutes a seed on 2 loaded cores. The earlier
+      default, 5 x 100 epochs with the cap, the fast preset and keep_best, scored CMSE
+      0.172 +- 0.039 on CartPoleMR over 5 seeds.
+    - keep_best (gridworld PPO runs): return the best-return epoch's policy among those
+      (second half of training) whose rollouts met the constraint, as the IPCL code's early
+      stopping did.
     - highD: PPO with driving_data.NOMINAL_PPO's settings (larger steps, 200 minibatches of
       256, initial action std 0.3) and 6 iterations x 30 epochs (thesis 3 x 50). Why: at 25 Hz
       one acceleration moves the return by ~0.1%, so the thesis's PPO settings left the agent

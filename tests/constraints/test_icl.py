@@ -91,6 +91,9 @@ def test_exact_lp_forward_step_and_settings(expert_steps: pl.DataFrame) -> None:
         "penalty", 500, 250, 20, "thesis", 0.0, False)
     cart = IclParams("iclpipe/CartPoleMR-v0", settings="thesis").resolved()
     assert (cart.iterations, cart.rl_epochs, cart.hinge) == (10, 300, "mean")
+    # CartPole's tuned default is the code's: no mixture cap (it ruined CartPoleMR's CMSE).
+    assert IclParams("iclpipe/CartPoleMid-v0").resolved() == replace(
+        IclParams("iclpipe/CartPoleMid-v0", settings="thesis").resolved(), settings="tuned")
 
 
 def test_family_ppo_overrides_merge_under_the_callers() -> None:
