@@ -71,6 +71,9 @@ class IpclSettings:
     all-ones constraint's; satisfaction 0.06). Starting at 0.02 (Jc near 1.7, below beta)
     the mixture term raises the cost where the agent goes until the expert term engages:
     over 5 seeds CMSE 0.236 +- 0.021 and satisfaction 0.51 +- 0.09 (NAD 4.66 against 4.72).
+    (Those runs used ICL's earlier CartPole defaults, 5 x 100 PPO epochs; with the thesis
+    code's 10 x 300, seed 1 scored CMSE 0.212, NAD 2.98, satisfaction 0.48; docs/reproduction.md
+    has the current table.)
     On GridworldA a start near 0.02 gave CMSE 0.20 +- 0.11 over 5 seeds against 0.19 +- 0.04
     at 0.5, so the gridworlds keep 0.5. HighD keeps 0.5 too: ICL's highD start of 1e-3
     (icl.IclParams) left IPCL no time-gap boundary (delta 0.5: none at 20 m/s, 0.81 s at
