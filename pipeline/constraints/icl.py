@@ -165,7 +165,8 @@ class IclParams:
       0.2 on violating episodes, batched projection with a cost baseline at lr 3e-3, 4k FIFO
       buffer), which converges in ~150 gridworld epochs instead of 500.
     - CartPole: the code's settings (10 iterations x 300 PPO-penalty epochs, snapshots every
-      150, no cap, no early stopping), ~10 minutes a seed on 2 loaded cores. The earlier
+      150, no cap, no early stopping): 604-886 s a CartPoleMR seed beside a second job
+      (CMSE 0.013 +- 0.009 over 5 seeds, docs/reproduction.md). The earlier
       default, 5 x 100 epochs with the cap, the fast preset and keep_best, scored CMSE
       0.172 +- 0.039 on CartPoleMR over 5 seeds.
     - keep_best (gridworld PPO runs): return the best-return epoch's policy among those
