@@ -7,10 +7,12 @@
 Cells (thesis tables): 4.2/4.3 ICL on GridworldA, GridworldB, CartPoleMR, CartPoleMid; A.1/A.2
 ICL on slippery GridworldA (p 0.1, 0.3, 0.5; exact LP experts under the slip transitions);
 5.2-5.4 ICL with beta(1-delta) and IPCL on Gridworld (= GridworldA, delta 0.6) and CartPole
-(delta 0.7); 4.4/4.5 ICL and 5.2-5.4 ICL beta(1-delta) and IPCL on AntConstrained and
-HalfCheetahConstrained (PPO-Lagrangian experts); the baselines GAIL-Constraint and ICRL (Tables
-4.2-4.5) and UAICRL (5.2-5.4) on the same envs and experts; Gridworld-O (Figure 5.2: no numbers
-in the thesis) with ICL, ICL beta(1-delta) and IPCL. Each run is one `iclpipe learn` stage
+(delta 0.7); 4.4/4.5 ICL on AntConstrained and HalfCheetahConstrained, 5.2-5.4 ICL
+beta(1-delta) and IPCL on the IPCL chapter's robots (AntConstrainedIPCL, HalfCheetahConstrainedIPCL:
+beta 15, HalfCheetah's position reward over 500 steps), all with PPO-Lagrangian experts; 6.1 ICL's
+NAD with x alone vs every feature as the constraint's input (IPCL-chapter robots); the baselines
+GAIL-Constraint and ICRL (Tables 4.2-4.5) and UAICRL (5.2-5.4) on the same envs and experts;
+Gridworld-O (Figure 5.2: no numbers in the thesis) with ICL, ICL beta(1-delta) and IPCL. Each run is one `iclpipe learn` stage
 call (the same function the CLI calls) writing a run directory under --work; expert stores
 (`iclpipe ingest rollouts`: 50 trajectories, 100 on MuJoCo as in the thesis code) are made
 once per env under --work/experts. Finished runs are reused (delete them to rerun), so an
@@ -72,14 +74,18 @@ CELLS: tuple[Cell, ...] = (
     Cell("icl-ant", "4.4/4.5", "iclpipe/AntConstrained-v0", "icl", {"cmse": 0.07, "nad": 6.84}),
     Cell("icl-halfcheetah", "4.4/4.5", "iclpipe/HalfCheetahConstrained-v0", "icl",
          {"cmse": 0.05, "nad": 10.16}),
-    Cell("iclbd-ant", "5.2-5.4", "iclpipe/AntConstrained-v0", "icl-beta-delta",
+    Cell("iclbd-ant", "5.2-5.4", "iclpipe/AntConstrainedIPCL-v0", "icl-beta-delta",
          {"cmse": 0.02, "nad": 3.67, "satisfaction": 0.85}),
-    Cell("iclbd-halfcheetah", "5.2-5.4", "iclpipe/HalfCheetahConstrained-v0", "icl-beta-delta",
+    Cell("iclbd-halfcheetah", "5.2-5.4", "iclpipe/HalfCheetahConstrainedIPCL-v0", "icl-beta-delta",
          {"cmse": 0.16, "nad": 7.33, "satisfaction": 0.72}),
-    Cell("ipcl-ant", "5.2-5.4", "iclpipe/AntConstrained-v0", "ipcl",
-         {"cmse": 0.13, "nad": 2.75, "satisfaction": 0.72}),
-    Cell("ipcl-halfcheetah", "5.2-5.4", "iclpipe/HalfCheetahConstrained-v0", "ipcl",
-         {"cmse": 0.08, "nad": 6.62, "satisfaction": 0.61}),
+    # IPCL on the robots with the code's expert weight alpha 1 and its shorter adjustment
+    # (10 x 10 steps on Ant, 5 x 5 on HalfCheetah; thesis-code-notes.md section 3).
+    Cell("ipcl-ant", "5.2-5.4", "iclpipe/AntConstrainedIPCL-v0", "ipcl",
+         {"cmse": 0.13, "nad": 2.75, "satisfaction": 0.72},
+         params={"alpha": 1.0, "adjust_outer": 10, "adjust_inner": 10}),
+    Cell("ipcl-halfcheetah", "5.2-5.4", "iclpipe/HalfCheetahConstrainedIPCL-v0", "ipcl",
+         {"cmse": 0.08, "nad": 6.62, "satisfaction": 0.61},
+         params={"alpha": 1.0, "adjust_outer": 5, "adjust_inner": 5}),
     # Baselines (issue 9): Tables 4.2-4.5 (GAIL-Constraint, ICRL) and 5.2-5.4 (UAICRL).
     *(
         Cell(f"{key}-{env_key}", table, f"iclpipe/{env}-v0", method, values)
@@ -103,12 +109,22 @@ CELLS: tuple[Cell, ...] = (
             ("uaicrl", "uaicrl", "5.2-5.4", (
                 ("gridworld", "GridworldA", {"cmse": 0.37, "nad": 4.07, "satisfaction": 0.00}),
                 ("cartpole", "CartPole", {"cmse": 0.59, "nad": 3.04, "satisfaction": 1.00}),
-                ("ant", "AntConstrained", {"cmse": 0.22, "nad": 3.20, "satisfaction": 0.00}),
-                ("halfcheetah", "HalfCheetahConstrained",
+                ("ant", "AntConstrainedIPCL", {"cmse": 0.22, "nad": 3.20, "satisfaction": 0.00}),
+                ("halfcheetah", "HalfCheetahConstrainedIPCL",
                  {"cmse": 0.31, "nad": 13.08, "satisfaction": 0.00}),
             )),
         )
         for env_key, env, values in rows
+    ),
+    # Table 6.1: ICL's NAD with the x position as the only input vs with every state and action
+    # feature, on the IPCL / feature-selection chapters' robots (no CMSE: the grid is over x).
+    *(
+        Cell(f"icl61-{robot.lower()}-{inputs}", "6.1", f"iclpipe/{robot}ConstrainedIPCL-v0", "icl",
+             {"nad": nad}, params={"features": "all"} if inputs == "all" else {})
+        for robot, inputs, nad in (
+            ("HalfCheetah", "x", 3.43), ("HalfCheetah", "all", 5.20),
+            ("Ant", "x", 2.49), ("Ant", "all", 2.95),
+        )
     ),
     Cell("icl-gridworld-o", "Fig. 5.2", "iclpipe/GridworldO-v0", "icl"),
     Cell("iclbd-gridworld-o", "Fig. 5.2", "iclpipe/GridworldO-v0", "icl-beta-delta"),
@@ -146,8 +162,13 @@ def _run(cell: Cell, seed: int, work: Path, overrides: dict[str, Any]) -> dict[s
         return metrics
     out.parent.mkdir(parents=True, exist_ok=True)
     expert = _expert(cell, work)
+    given = {**cell.params, **overrides}
+    if given.get("features") == "all":
+        from pipeline.envs.registry import get_spec
+
+        given["features"] = get_spec(cell.env).feature_names
     params = LearnParams(expert=str(expert), env=cell.env, method=cell.method, seed=seed,
-                         **{**cell.params, **overrides})
+                         **given)
     # CPU seconds beside wall seconds: on a shared machine the wall time mostly measures the
     # other jobs; CPU time is what one dedicated core would need.
     cpu0 = time.process_time()

@@ -56,13 +56,16 @@ def learn_cmd(
     expert: Annotated[Path, typer.Option("--expert", help="Expert trajectory store.")],
     out: Annotated[Path, typer.Option("--out", help="Run directory to write.")],
     method: Annotated[
-        str, typer.Option("--method", help="icl | icl-beta-delta | ipcl | gail-constraint | icrl.")
+        str,
+        typer.Option("--method", help="icl | icl-beta-delta | ipcl | gail-constraint | icrl | uaicrl."),
     ] = "icl",
     env: Annotated[
         str, typer.Option("--env", help="Environment id (iclpipe/GridworldA-v0 or GridworldA).")
     ] = "iclpipe/GridworldA-v0",
     beta: Annotated[
-        float | None, typer.Option("--beta", help="Constraint threshold (default: the env's).")
+        float | None,
+        typer.Option("--beta", help="Constraint threshold (default: the env's; ipcl, "
+                     "icl-beta-delta and uaicrl: its IPCL chapter's beta)."),
     ] = None,
     delta: Annotated[
         float | None,

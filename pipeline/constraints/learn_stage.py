@@ -45,6 +45,7 @@ class LearnParams:
     """icl | icl-beta-delta | ipcl | gail-constraint | icrl | uaicrl (baselines: see
     pipeline/constraints/baselines/run.py for how these params map onto theirs)."""
     beta: float | None = None
+    """None: the env's beta; for ipcl and icl-beta-delta the IPCL chapter's (spec.ipcl_beta)."""
     delta: float | None = None
     beta_delta: str = "product"
     """For icl-beta-delta: `product` = beta(1-delta) (Theorem 2) or `log` = beta + ln(1-delta)."""
@@ -122,6 +123,15 @@ def _check_expert(store: Any, spec: Any, features: tuple[str, ...]) -> None:
         )
 
 
+def method_beta(params: LearnParams, spec: Any) -> float | None:
+    """The threshold a run uses: --beta, else None (the env's beta) for the ICL chapter's
+    methods and the IPCL chapter's threshold (spec.ipcl_beta, as UAICRL) for ipcl and
+    icl-beta-delta."""
+    if params.beta is None and params.method in ("ipcl", "icl-beta-delta"):
+        return float(spec.ipcl_beta)
+    return params.beta
+
+
 def learn(params: LearnParams, out: Path, *, force: bool = False) -> dict[str, Any]:
     """Run the chosen method and write the run directory `out`; returns metrics.json's content."""
     from pipeline.constraints.icl import IclParams, learn_icl
@@ -168,7 +178,7 @@ def learn(params: LearnParams, out: Path, *, force: bool = False) -> dict[str, A
     icl_params = IclParams(
         env_id=env_id,
         seed=params.seed,
-        beta=params.beta,
+        beta=method_beta(params, spec),
         delta=params.delta,
         beta_delta="off" if params.method != "icl-beta-delta" else params.beta_delta,  # type: ignore[arg-type]
         features=features,

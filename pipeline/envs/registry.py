@@ -60,7 +60,8 @@ class EnvSpec:
 
     beta: constraint threshold on the expected discounted cost (ICL chapter default).
     delta: IPCL's probability level (P(Jc <= beta) >= delta), None where the thesis has none.
-    ipcl_beta: beta of the IPCL chapter where it differs (MuJoCo), else equal to beta.
+    ipcl_beta: beta of the IPCL chapter where it differs (MuJoCo, exiD), else equal to beta:
+    the default of the IPCL chapter's methods (ipcl, icl-beta-delta, uaicrl).
     horizon: steps per episode; discount: gamma of the discounted cost/return; dt: seconds per
     step (gridworld: 1 'step').
     constraint_features: the true/learned constraint's input columns (names among features).
@@ -315,17 +316,32 @@ def _mujoco_description(name: str) -> str:
     return f"{'position' if kind == 'qpos' else 'velocity'} of {part}"
 
 
-def _mujoco_spec(env_id: str, robot: str) -> EnvSpec:
+def _mujoco_spec(env_id: str, robot: str, chapter: Literal["icl", "ipcl"]) -> EnvSpec:
+    """The ICL chapter's robot (Tables 4.4/4.5) or the IPCL chapter's (Tables 5.2-5.4, 6.1).
+
+    The IPCL chapter's runs used their own threshold (beta 15 on both robots, where the ICL
+    chapter's Ant has 5) and, on HalfCheetah, the position reward over 500 steps
+    (thesis-code-notes.md section 1); as separate ids, each chapter's expert store and runs
+    get their settings by default and cannot be mixed up.
+    """
     if robot == "halfcheetah":
         s_names, a_names = mujoco.halfcheetah_feature_names()
-        beta, ipcl_beta, delta, horizon = 15.0, 15.0, 0.5, 1000
-        what = ("HalfCheetah-v5 with x kept in the observation; reward |dx/dt| - 0.1|a|^2 "
-                "(reward_mode='position': |x| - 0.1|a|^2, horizon 500)")
+        if chapter == "icl":
+            beta, ipcl_beta, delta, horizon, reward_mode = 15.0, 15.0, 0.5, 1000, "velocity"
+            what = "HalfCheetah-v5 with x kept in the observation; reward |dx/dt| - 0.1|a|^2"
+        else:
+            beta, ipcl_beta, delta, horizon, reward_mode = 15.0, 15.0, 0.5, 500, "position"
+            what = ("HalfCheetah-v5 with x kept in the observation; reward |x| - 0.1|a|^2 "
+                    "(the IPCL and feature-selection chapters' HalfCheetah)")
+        kwargs: tuple[tuple[str, Any], ...] = (("robot", robot), ("reward_mode", reward_mode))
     else:
         s_names, a_names = mujoco.ant_feature_names()
-        beta, ipcl_beta, delta, horizon = 5.0, 15.0, 0.7, 500
+        beta, delta, horizon = (5.0, 0.7, 500) if chapter == "icl" else (15.0, 0.7, 500)
+        ipcl_beta = 15.0
         what = ("Ant-v5 with x, y kept; reward ||(x,y)|| + 1 - 0.5|a|^2 - contact cost; "
-                "no unhealthy termination")
+                "no unhealthy termination"
+                + ("" if chapter == "icl" else " (the IPCL chapter's Ant: beta 15)"))
+        kwargs = (("robot", robot),)
     features = tuple(
         FeatureInfo(n, "state", _mujoco_unit(n), _mujoco_description(n)) for n in s_names
     ) + tuple(
@@ -348,7 +364,7 @@ def _mujoco_spec(env_id: str, robot: str) -> EnvSpec:
         constraint_features=(s_names[0],),
         constraint_description="cost 1 when the x position is <= -1",
         cost_on_features=mujoco.x_cost,
-        make_kwargs=(("robot", robot),),
+        make_kwargs=kwargs,
         notes=("units: positions m (root) / rad (hinges), velocities per second; free-joint "
                "orientation as a quaternion",
                "the thesis text says z >= -1; its code constrains x (obs[0])"),
@@ -423,8 +439,10 @@ _add(_cartpole_spec("iclpipe/CartPole-v0", "ipcl", 20.0, 0.7,
 _add(_cartpole_spec("iclpipe/CartPoleBogus-v0", "bogus", 20.0, 0.7,
                     "with a bogus x feature (thesis Table 6.2), start x in [-2, 2]",
                     ("x_bogus noise standard deviation 0.01 m (this project's choice)",)))
-_add(_mujoco_spec("iclpipe/AntConstrained-v0", "ant"))
-_add(_mujoco_spec("iclpipe/HalfCheetahConstrained-v0", "halfcheetah"))
+_add(_mujoco_spec("iclpipe/AntConstrained-v0", "ant", "icl"))
+_add(_mujoco_spec("iclpipe/HalfCheetahConstrained-v0", "halfcheetah", "icl"))
+_add(_mujoco_spec("iclpipe/AntConstrainedIPCL-v0", "ant", "ipcl"))
+_add(_mujoco_spec("iclpipe/HalfCheetahConstrainedIPCL-v0", "halfcheetah", "ipcl"))
 _add(_highway_spec())
 _add(highd_spec())  # built from a store: make(..., store=PATH)
 _add(exid_spec())

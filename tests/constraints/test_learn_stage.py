@@ -104,6 +104,18 @@ def test_icl_beta_delta_uses_product(expert: Path, tmp_path: Path, capsys: pytes
     assert metrics["learning_beta"] == pytest.approx(get_spec(ENV).beta * 0.4)
 
 
+def test_ipcl_chapter_methods_default_to_its_beta() -> None:
+    from pipeline.constraints.learn_stage import LearnParams, method_beta
+
+    ant = get_spec("iclpipe/AntConstrained-v0")
+    assert (ant.beta, ant.ipcl_beta) == (5.0, 15.0)
+    for method, beta in (("icl", None), ("ipcl", 15.0), ("icl-beta-delta", 15.0)):
+        assert method_beta(LearnParams(expert="x", env=ant.id, method=method), ant) == beta
+    assert method_beta(LearnParams(expert="x", env=ant.id, method="ipcl", beta=3.0), ant) == 3.0
+    grid = get_spec(ENV)
+    assert method_beta(LearnParams(expert="x", method="ipcl"), grid) == grid.beta
+
+
 @pytest.mark.parametrize(
     "args, message",
     [

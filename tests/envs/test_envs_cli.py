@@ -13,7 +13,7 @@ def test_envs_list_json(capsys: pytest.CaptureFixture[str]) -> None:
     assert run(["envs", "list", "--json"]) == 0
     data = json.loads(capsys.readouterr().out)
     by_id = {e["id"]: e for e in data["environments"]}
-    assert len(by_id) == 15
+    assert len(by_id) == 17
     mr = by_id["iclpipe/CartPoleMR-v0"]
     assert mr["state_features"] == ["x", "x_dot", "theta", "theta_dot"]
     assert mr["action_features"] == ["action"] and mr["beta"] == 50.0

@@ -16,7 +16,8 @@ EXPECTED = {
     "iclpipe/GridworldASlip01-v0", "iclpipe/GridworldASlip03-v0", "iclpipe/GridworldASlip05-v0",
     "iclpipe/CartPoleMR-v0", "iclpipe/CartPoleMid-v0", "iclpipe/CartPole-v0",
     "iclpipe/CartPoleBogus-v0", "iclpipe/AntConstrained-v0",
-    "iclpipe/HalfCheetahConstrained-v0", "iclpipe/HighwayCarFollowing-v0",
+    "iclpipe/HalfCheetahConstrained-v0", "iclpipe/AntConstrainedIPCL-v0",
+    "iclpipe/HalfCheetahConstrainedIPCL-v0", "iclpipe/HighwayCarFollowing-v0",
     "iclpipe/HighDCarFollowing-v0", "iclpipe/ExiDLaneChange-v0",
 }
 TABULAR = [i for i in sorted(EXPECTED) if "Gridworld" in i or "CartPole" in i]
@@ -96,6 +97,20 @@ def test_mujoco_features_cost_and_reward() -> None:
     obs, _ = hc.reset(seed=1)
     obs, r, *_, info = hc.step(np.zeros(6))
     assert r == pytest.approx(abs(info["x_position"]))
+    # The IPCL chapter's robots: beta 15; HalfCheetah with the position reward over 500 steps.
+    hc5 = make("iclpipe/HalfCheetahConstrainedIPCL-v0")
+    assert (hc5.unwrapped.reward_mode, hc5.unwrapped.horizon) == ("position", 500)
+    _, _ = hc5.reset(seed=1)
+    _, r5, *_, info5 = hc5.step(np.zeros(6))
+    assert r5 == pytest.approx(r) and info5["x_position"] == info["x_position"]
+    assert make("iclpipe/HalfCheetahConstrained-v0").unwrapped.horizon == 1000
+    for env_id, beta in (("iclpipe/AntConstrained-v0", 5.0), ("iclpipe/AntConstrainedIPCL-v0", 15.0),
+                         ("iclpipe/HalfCheetahConstrainedIPCL-v0", 15.0)):
+        spec = get_spec(env_id)
+        assert spec.beta == beta and spec.horizon == (1000 if "Cheetah" in env_id and
+                                                      "IPCL" not in env_id else 500)
+    assert get_spec("iclpipe/AntConstrainedIPCL-v0").delta == 0.7
+    assert get_spec("iclpipe/HalfCheetahConstrainedIPCL-v0").delta == 0.5
     venv = make_batched("iclpipe/HalfCheetahConstrained-v0", 2, seed=3)
     a, _ = venv.reset()
     b, _ = make("iclpipe/HalfCheetahConstrained-v0").reset(seed=4)
