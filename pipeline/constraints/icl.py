@@ -610,11 +610,18 @@ def _evaluate(policy: RolloutPolicy, constraint: ConstraintNet, expert: PaddedTr
     mean_true = None
     if spec.has_true_cost:
         mean_true = float(batch.discounted_sum(batch.per_step_cost(spec.true_cost), gamma).mean())
+    # NAD compares visitations on the grid of the true constraint's inputs, which a constraint
+    # on more inputs (Table 6.1's all-feature runs) still sees: its columns are picked out.
+    nad_grid = _FAMILY_GRID.get(spec.family)
+    nad_columns = ([p.input_features.index(f) for f in spec.constraint_features]
+                   if nad_grid is not None and set(spec.constraint_features) <= set(p.input_features)
+                   else None)
     return {
         "cmse": cmse(constraint.numpy_fn(), true_cost, grid)
         if grid is not None and true_cost is not None else None,
-        "nad": nad(expert.points(), agent.points(), grid, p.nad_combine)
-        if grid is not None else None,
+        "nad": nad(expert.points()[:, nad_columns], agent.points()[:, nad_columns], nad_grid,
+                   p.nad_combine)
+        if nad_grid is not None and nad_columns is not None else None,
         "satisfaction": satisfaction_probability(jc_agent, beta),
         "expert_satisfaction": satisfaction_probability(jc_expert, beta),
         "mean_learned_cost": float(jc_agent.mean()),

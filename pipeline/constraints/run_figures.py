@@ -1,6 +1,8 @@
 """The figures of a learning run: constraint map with expert accrual, accruals, cost histogram,
 and the per-iteration history. Grids are the thesis's metric grids where the env has one, else
-a 50 x 50 box over the expert's range of the two constraint inputs (highD: speed x gap)."""
+a 50 x 50 box over the expert's range of the two constraint inputs (highD: speed x gap). A
+MuJoCo constraint on more inputs than x is drawn along x over the final policy's data, as the
+thesis's Figures 6.2 and 6.3 did."""
 
 from __future__ import annotations
 
@@ -98,6 +100,9 @@ def write_figures(
     written: list[Path] = []
     grid = _GRIDS.get(spec.family) if features == tuple(spec.constraint_features) else None
     true_fn = spec.cost_on_features if grid is not None else None
+    one_d = _GRIDS.get(spec.family)
+    along = (one_d if grid is None and one_d is not None and one_d.dim == 1
+             and spec.has_true_cost and spec.constraint_features[0] in features else None)
 
     if grid is not None and grid.dim == 2:
         ax0, ax1 = grid.axes
@@ -162,6 +167,29 @@ def write_figures(
                 folder / "accruals.png",
                 e_acc / max(e_acc.sum(), 1.0),
                 a_acc / max(a_acc.sum(), 1.0),
+                labels=list(v0),
+                title="normalized accruals over x",
+            )
+        )
+    elif along is not None:
+        # More inputs than the true constraint's one (Table 6.1's all-feature runs): the cost
+        # at each point of the final policy's data, plotted along x with its mean per interval.
+        (ax0,) = along.axes
+        k = features.index(spec.constraint_features[0])
+        v0 = np.asarray(ax0.values)
+        costs_at = np.asarray(fn(agent_all.astype(np.float32)), dtype=np.float64).reshape(-1)
+        written.append(
+            figs.constraint_along(
+                folder / "constraint.png", agent_all[:, k], costs_at,
+                v0, np.asarray(spec.cost_on_features(v0[:, None]), dtype=np.float64),
+                x_label=ax0.name, title=title,
+            )
+        )
+        written.append(
+            figs.accrual_comparison(
+                folder / "accruals.png",
+                along.accrual(expert_all[:, [k]]) / max(len(expert_all), 1),
+                along.accrual(agent_all[:, [k]]) / max(len(agent_all), 1),
                 labels=list(v0),
                 title="normalized accruals over x",
             )

@@ -3,7 +3,8 @@
 - constraint heatmap over two inputs with the expert's accrual overlaid (Figures 4.6, 4.18),
 - agent vs expert accruals (Figures 4.10-4.13),
 - histogram of per-trajectory costs with the beta line (Figures 5.12-5.15),
-- per-iteration CMSE/NAD history (Figure A.1).
+- per-iteration CMSE/NAD history (Figure A.1),
+- a constraint on many inputs seen along one of them, over the nominal data (Figures 6.2, 6.3).
 
 Every function takes plain arrays and writes one PNG; matplotlib runs headless (Agg).
 """
@@ -161,6 +162,36 @@ def constraint_curve(
     ax.plot(xs, values, label="learned", color="tab:purple")
     if true_values is not None:
         ax.step(xs, true_values, where="mid", label="true", color="black", linestyle="--")
+    ax.set_ylim(-0.05, 1.05)
+    ax.set_xlabel(x_label)
+    ax.set_ylabel("cost")
+    ax.set_title(title)
+    ax.legend()
+    return _save(fig, path)
+
+
+def constraint_along(
+    path: str | Path,
+    points_x: np.ndarray,
+    points_cost: np.ndarray,
+    grid_x: np.ndarray,
+    true_values: np.ndarray | None,
+    *,
+    x_label: str,
+    title: str,
+) -> Path:
+    """A constraint with many inputs seen along one (MuJoCo x): its value at every nominal
+    data point (scatter) and the mean of those values per grid interval (line)."""
+    edges = np.concatenate([[-np.inf], (grid_x[1:] + grid_x[:-1]) / 2, [np.inf]])
+    bins = np.digitize(points_x, edges[1:-1])
+    sums = np.bincount(bins, weights=points_cost, minlength=len(grid_x))
+    counts = np.bincount(bins, minlength=len(grid_x))
+    seen = counts > 0
+    fig, ax = plt.subplots(figsize=(6.4, 3.6))
+    ax.scatter(points_x, points_cost, s=3, alpha=0.25, color="tab:gray", label="nominal data")
+    ax.plot(grid_x[seen], sums[seen] / counts[seen], color="tab:blue", label="mean per interval")
+    if true_values is not None:
+        ax.step(grid_x, true_values, where="mid", label="true", color="black", linestyle="--")
     ax.set_ylim(-0.05, 1.05)
     ax.set_xlabel(x_label)
     ax.set_ylabel("cost")

@@ -139,3 +139,26 @@ def test_empty_and_missing_store(tmp_path: Path, capsys: pytest.CaptureFixture[s
     assert run(["learn", "--expert", str(tmp_path / "none"), "--out", str(tmp_path / "run"), *TINY]) == 1
     assert "does not exist" in capsys.readouterr().err
     assert not (tmp_path / "run").exists()
+
+
+def test_mujoco_run_on_every_feature_draws_its_constraint_along_x(tmp_path: Path) -> None:
+    """Table 6.1's all-feature runs: no CMSE (its grid is over x alone), NAD over x, and the
+    constraint drawn along x over the final policy's data (Figures 6.2/6.3)."""
+    from pipeline.constraints.learn_stage import LearnParams, learn
+    from pipeline.ingest.rollouts import RolloutsParams, ingest_rollouts
+
+    env = "iclpipe/HalfCheetahConstrainedIPCL-v0"
+    store = tmp_path / "expert"
+    ingest_rollouts(RolloutsParams(env=env, policy="random", episodes=2, seed=0), store)
+    spec = get_spec(env)
+    metrics = learn(
+        LearnParams(expert=str(store), env=env, features=spec.feature_names, iterations=1,
+                    rl_epochs=1, snapshot_every=1, adjust_outer=1, adjust_inner=1,
+                    episodes_per_epoch=1, eval_episodes=2, mixture_trajectories=2,
+                    flow_epochs=1),
+        tmp_path / "run",
+    )
+    assert metrics["cmse"] is None and metrics["nad"] >= 0.0
+    figures = tmp_path / "run" / "figures"
+    assert (figures / "constraint.png").stat().st_size > 0
+    assert (figures / "accruals.png").stat().st_size > 0
