@@ -155,6 +155,10 @@ class IclParams:
       own Jc at beta), which the network generalizes to unvisited cells. GridworldA seed 1
       with the LP: CMSE 0.07 -> 0.60 over 10 iterations uncapped, 0.099 capped at 1.5 beta,
       0.082 at 1.2, 0.072 at 1.0 (NAD 0.54 / 0.12 / 0.16 / 0.12). 0 = no cap (the code).
+      IPCL's loss is capped the same way: its smooth indicator's gradient fades only slowly
+      above beta, and uncapped IPCL on GridworldA kept raising the cost on cells right of
+      the expert's path (seed 1: CMSE 0.067 at iteration 3, 0.211 at 10); capped at 1.0
+      beta, seeds 1-2 end at 0.072 and 0.075 (1.5 beta: 0.122, 0.091).
       CartPole keeps the code's uncapped loss. Its hinge is on the expert's mean Jc, and the
       expert and the agents share most of the track, so only the hinge lowers the cost where
       the expert drives; capped, the mixture term stops raising the cost once the agents are
@@ -512,7 +516,10 @@ def _learn(p: IclParams, given: IclParams, expert_steps: pl.DataFrame,
                 jc_expert = discounted_costs(constraint, expert, gamma)
                 if ipcl is not None:
                     assert ipcl.delta is not None
-                    loss = ipcl_adjustment_loss(jc_mix, sample.weights, jc_expert,
+                    # The cap works the same way on IPCL's smooth indicator: no push past it.
+                    jc_ipcl = (torch.clamp(jc_mix, max=float(p.mixture_cap) * learning_beta)
+                               if p.mixture_cap else jc_mix)
+                    loss = ipcl_adjustment_loss(jc_ipcl, sample.weights, jc_expert,
                                                 learning_beta, ipcl.delta, ipcl.alpha, ipcl.eps)
                 elif p.mixture_cap:
                     # Raise a mixture trajectory's cost only until it is infeasible enough
