@@ -86,6 +86,8 @@ class PPOParams:
     feasibility_baseline: use Gc_t - Vc(s_t) instead of Gc_t in the projection (same expected
     gradient, lower variance; the thesis code used no baseline). feasibility_batched: one step
     on the sum over violating trajectories instead of one step per trajectory (the code's).
+    feasibility_optimizer: the projection's optimizer (Adam; the IPCL code's CartPole PCRL
+    used SGD at 5e-2).
     buffer_until_beta: keep only the steps up to the first one where the running Jc reaches
     beta (the IPCL code's PCRL buffer). keep_best: return the policy with the best mean return
     among epochs (from `keep_best_after` on) whose rollouts were feasible (mean Jc <= beta, or
@@ -112,6 +114,7 @@ class PPOParams:
     gae_lambda: float | None = None
     beta: float | None = None
     feasibility_lr: float = 2.5e-5
+    feasibility_optimizer: Literal["adam", "sgd"] = "adam"
     feasibility_baseline: bool = False
     feasibility_batched: bool = False
     penalty: float = 0.0
@@ -136,6 +139,8 @@ class PPOParams:
         for name in ("lr", "value_lr", "clip", "feasibility_lr", "multiplier_lr"):
             if getattr(self, name) <= 0:
                 raise ValueError(f"{name} must be > 0, got {getattr(self, name)}")
+        if self.feasibility_optimizer not in ("adam", "sgd"):
+            raise ValueError(f"feasibility_optimizer must be adam or sgd: {self.feasibility_optimizer}")
         if self.gae_lambda is not None and not 0.0 <= self.gae_lambda <= 1.0:
             raise ValueError(f"gae_lambda must be in [0, 1], got {self.gae_lambda}")
         if self.delta is not None and not 0.0 < self.delta < 1.0:
@@ -337,7 +342,10 @@ def _train(params: PPOParams, spec: EnvSpec, gamma: float, beta: float,
     value_params = [*value.parameters(), *cost_value.parameters()]
     joint = _JointStep([(list(policy.parameters()), params.lr), (value_params, params.value_lr)],
                        params.max_grad_norm)
-    feas_opt = torch.optim.Adam(policy.parameters(), lr=params.feasibility_lr, fused=True)
+    feas_opt: torch.optim.Optimizer = (
+        torch.optim.SGD(policy.parameters(), lr=params.feasibility_lr)
+        if params.feasibility_optimizer == "sgd"
+        else torch.optim.Adam(policy.parameters(), lr=params.feasibility_lr, fused=True))
     buffer = TransitionBuffer(params.buffer_size)
     multiplier = params.multiplier_init
     history: list[dict[str, float]] = []

@@ -75,3 +75,21 @@ def test_gaussian_policy_on_halfcheetah() -> None:
     act = result.policy.act_fn(torch.Generator().manual_seed(0), clip=True)
     a = act(np.zeros((4, 18)), np.zeros(4))
     assert a.shape == (4, 6) and np.all(np.abs(a) <= 1.0)
+
+
+def test_sgd_projection_is_plain_gradient_steps() -> None:
+    """feasibility_optimizer "sgd" (the IPCL code's CartPole PCRL) runs deterministically and
+    differs from Adam; a bad name is refused."""
+    import pytest
+
+    with pytest.raises(ValueError, match="feasibility_optimizer"):
+        PPOParams(env_id=ENV, feasibility_optimizer="rmsprop")  # type: ignore[arg-type]
+    params = PPOParams(env_id=ENV, epochs=2, seed=0, feasibility_optimizer="sgd",
+                       feasibility_lr=1e-3)
+    a = train_ppo(params)
+    b = train_ppo(params)
+    for pa, pb in zip(a.policy.parameters(), b.policy.parameters(), strict=True):
+        assert torch.equal(pa, pb)
+    adam = train_ppo(replace(params, feasibility_optimizer="adam"))
+    assert any(not torch.equal(pa, pc) for pa, pc in
+               zip(a.policy.parameters(), adam.policy.parameters(), strict=True))
