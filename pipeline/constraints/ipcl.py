@@ -75,7 +75,8 @@ class IpclSettings:
     code's 10 x 300, seed 1 scored CMSE 0.212, NAD 2.98, satisfaction 0.48; docs/reproduction.md
     has the current table.)
     On GridworldA a start near 0.02 gave CMSE 0.20 +- 0.11 over 5 seeds against 0.19 +- 0.04
-    at 0.5, so the gridworlds keep 0.5. HighD keeps 0.5 too: ICL's highD start of 1e-3
+    at 0.5, so the gridworlds keep 0.5 (both before IPCL's loss honoured ICL's gridworld
+    mixture cap; with it, 0.5 gives 0.075 +- 0.004). HighD keeps 0.5 too: ICL's highD start of 1e-3
     (icl.IclParams) left IPCL no time-gap boundary (delta 0.5: none at 20 m/s, 0.81 s at
     30 m/s; delta 0.9: the cost fell to ~1e-9 everywhere; seed 1, docs/driving.md).
     """
