@@ -13,6 +13,7 @@ from __future__ import annotations
 
 from collections.abc import Mapping, Sequence
 from pathlib import Path
+from typing import Any
 
 import matplotlib
 
@@ -148,6 +149,19 @@ def history_plot(
     return _save(fig, path)
 
 
+def _finish_cost_axes(fig: plt.Figure, ax: Any, path: str | Path, xs: np.ndarray,
+                      true_values: np.ndarray | None, x_label: str, title: str) -> Path:
+    """The true step function when known, a [0, 1] cost axis, labels, legend; then save."""
+    if true_values is not None:
+        ax.step(xs, true_values, where="mid", label="true", color="black", linestyle="--")
+    ax.set_ylim(-0.05, 1.05)
+    ax.set_xlabel(x_label)
+    ax.set_ylabel("cost")
+    ax.set_title(title)
+    ax.legend()
+    return _save(fig, path)
+
+
 def constraint_curve(
     path: str | Path,
     xs: np.ndarray,
@@ -160,14 +174,7 @@ def constraint_curve(
     """A learned cost over one input (MuJoCo x), with the true step function when known."""
     fig, ax = plt.subplots(figsize=(6.4, 3.6))
     ax.plot(xs, values, label="learned", color="tab:purple")
-    if true_values is not None:
-        ax.step(xs, true_values, where="mid", label="true", color="black", linestyle="--")
-    ax.set_ylim(-0.05, 1.05)
-    ax.set_xlabel(x_label)
-    ax.set_ylabel("cost")
-    ax.set_title(title)
-    ax.legend()
-    return _save(fig, path)
+    return _finish_cost_axes(fig, ax, path, xs, true_values, x_label, title)
 
 
 def constraint_along(
@@ -190,11 +197,4 @@ def constraint_along(
     fig, ax = plt.subplots(figsize=(6.4, 3.6))
     ax.scatter(points_x, points_cost, s=3, alpha=0.25, color="tab:gray", label="nominal data")
     ax.plot(grid_x[seen], sums[seen] / counts[seen], color="tab:blue", label="mean per interval")
-    if true_values is not None:
-        ax.step(grid_x, true_values, where="mid", label="true", color="black", linestyle="--")
-    ax.set_ylim(-0.05, 1.05)
-    ax.set_xlabel(x_label)
-    ax.set_ylabel("cost")
-    ax.set_title(title)
-    ax.legend()
-    return _save(fig, path)
+    return _finish_cost_axes(fig, ax, path, grid_x, true_values, x_label, title)
