@@ -12,8 +12,8 @@ beta(1-delta) and IPCL on the IPCL chapter's robots (AntConstrainedIPCL, HalfChe
 beta 15, HalfCheetah's position reward over 500 steps), all with PPO-Lagrangian experts; 6.1 ICL's
 NAD with x alone vs every feature as the constraint's input (IPCL-chapter robots); the baselines
 GAIL-Constraint and ICRL (Tables 4.2-4.5) and UAICRL (5.2-5.4) on the same envs and experts;
-Gridworld-O (Figure 5.2: no numbers in the thesis) with ICL, ICL beta(1-delta) and IPCL. Each run is one `iclpipe learn` stage
-call (the same function the CLI calls) writing a run directory under --work; expert stores
+Gridworld-O (Figure 5.2: no numbers in the thesis) with ICL, ICL beta(1-delta) and IPCL. Each
+run is one `iclpipe learn` stage call (the same function the CLI calls) writing a run directory under --work; expert stores
 (`iclpipe ingest rollouts`: 50 trajectories, 100 on MuJoCo as in the thesis code) are made
 once per env under --work/experts. Finished runs are reused (delete them to rerun), so an
 interrupted reproduction resumes. The Markdown table lists every selected cell, with the

@@ -514,22 +514,14 @@ def _learn(p: IclParams, given: IclParams, expert_steps: pl.DataFrame,
             for _ in range(p.adjust_inner):
                 jc_mix = discounted_costs(constraint, sample.trajectories, gamma)
                 jc_expert = discounted_costs(constraint, expert, gamma)
+                if p.mixture_cap:
+                    # Raise a mixture trajectory's cost only until it is infeasible enough
+                    # (mixture_cap * beta); above that its gradient is zero, in every loss.
+                    jc_mix = torch.clamp(jc_mix, max=float(p.mixture_cap) * learning_beta)
                 if ipcl is not None:
                     assert ipcl.delta is not None
-                    # The cap works the same way on IPCL's smooth indicator: no push past it.
-                    jc_ipcl = (torch.clamp(jc_mix, max=float(p.mixture_cap) * learning_beta)
-                               if p.mixture_cap else jc_mix)
-                    loss = ipcl_adjustment_loss(jc_ipcl, sample.weights, jc_expert,
+                    loss = ipcl_adjustment_loss(jc_mix, sample.weights, jc_expert,
                                                 learning_beta, ipcl.delta, ipcl.alpha, ipcl.eps)
-                elif p.mixture_cap:
-                    # Raise a mixture trajectory's cost only until it is infeasible enough
-                    # (mixture_cap * beta); above that its gradient is zero.
-                    jc_capped = torch.clamp(jc_mix, max=float(p.mixture_cap) * learning_beta)
-                    loss = (icl_adjustment_loss(jc_capped, sample.weights, jc_expert,
-                                                learning_beta, p.penalty, p.hinge)
-                            if p.adjustment == "penalty" else
-                            icl_lagrangian_loss(jc_capped, sample.weights, jc_expert,
-                                                learning_beta, multiplier))
                 elif p.adjustment == "penalty":
                     loss = icl_adjustment_loss(jc_mix, sample.weights, jc_expert, learning_beta,
                                                p.penalty, p.hinge)

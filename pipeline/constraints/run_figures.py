@@ -181,7 +181,7 @@ def write_figures(
         written.append(
             figs.constraint_along(
                 folder / "constraint.png", agent_all[:, k], costs_at,
-                v0, np.asarray(spec.cost_on_features(v0[:, None]), dtype=np.float64),
+                along.bin_indices(agent_all[:, [k]])[:, 0], v0, np.asarray(spec.cost_on_features(v0[:, None]), dtype=np.float64),
                 x_label=ax0.name, title=title,
             )
         )

@@ -326,18 +326,18 @@ def _mujoco_spec(env_id: str, robot: str, chapter: Literal["icl", "ipcl"]) -> En
     """
     if robot == "halfcheetah":
         s_names, a_names = mujoco.halfcheetah_feature_names()
+        beta, ipcl_beta, delta = 15.0, 15.0, 0.5
         if chapter == "icl":
-            beta, ipcl_beta, delta, horizon, reward_mode = 15.0, 15.0, 0.5, 1000, "velocity"
+            horizon, reward_mode = 1000, "velocity"
             what = "HalfCheetah-v5 with x kept in the observation; reward |dx/dt| - 0.1|a|^2"
         else:
-            beta, ipcl_beta, delta, horizon, reward_mode = 15.0, 15.0, 0.5, 500, "position"
+            horizon, reward_mode = 500, "position"
             what = ("HalfCheetah-v5 with x kept in the observation; reward |x| - 0.1|a|^2 "
                     "(the IPCL and feature-selection chapters' HalfCheetah)")
         kwargs: tuple[tuple[str, Any], ...] = (("robot", robot), ("reward_mode", reward_mode))
     else:
         s_names, a_names = mujoco.ant_feature_names()
-        beta, delta, horizon = (5.0, 0.7, 500) if chapter == "icl" else (15.0, 0.7, 500)
-        ipcl_beta = 15.0
+        beta, ipcl_beta, delta, horizon = (5.0 if chapter == "icl" else 15.0), 15.0, 0.7, 500
         what = ("Ant-v5 with x, y kept; reward ||(x,y)|| + 1 - 0.5|a|^2 - contact cost; "
                 "no unhealthy termination"
                 + ("" if chapter == "icl" else " (the IPCL chapter's Ant: beta 15)"))

@@ -181,6 +181,7 @@ def constraint_along(
     path: str | Path,
     points_x: np.ndarray,
     points_cost: np.ndarray,
+    points_bin: np.ndarray,
     grid_x: np.ndarray,
     true_values: np.ndarray | None,
     *,
@@ -188,9 +189,9 @@ def constraint_along(
     title: str,
 ) -> Path:
     """A constraint with many inputs seen along one (MuJoCo x): its value at every nominal
-    data point (scatter) and the mean of those values per grid interval (line)."""
-    edges = np.concatenate([[-np.inf], (grid_x[1:] + grid_x[:-1]) / 2, [np.inf]])
-    bins = np.digitize(points_x, edges[1:-1])
+    data point (scatter) and the mean of those values per grid value (line); points_bin is
+    each point's index into grid_x."""
+    bins = np.asarray(points_bin, dtype=np.int64)
     sums = np.bincount(bins, weights=points_cost, minlength=len(grid_x))
     counts = np.bincount(bins, minlength=len(grid_x))
     seen = counts > 0
