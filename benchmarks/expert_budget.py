@@ -28,6 +28,7 @@ from pipeline.constraints import icl as icl_module  # noqa: E402
 from pipeline.constraints.network import load_constraint  # noqa: E402
 from pipeline.constraints.trajectories import discounted_costs  # noqa: E402
 from pipeline.envs.registry import get_spec  # noqa: E402
+from pipeline.metrics.grid import family_grid  # noqa: E402
 from pipeline.store import Store  # noqa: E402
 
 
@@ -58,14 +59,14 @@ def main(argv: list[str]) -> int:
         net = load_constraint(run / "constraint.safetensors")
         with torch.no_grad():
             learned = discounted_costs(net, expert, spec.discount).double().numpy()
-        true_fn = icl_module._true_cost_on(spec, features)
+        true_fn = icl_module.true_cost_on(spec, features)
         true_jc = None
         if true_fn is not None:
             def true_cost(x: torch.Tensor, fn: object = true_fn) -> torch.Tensor:
                 return torch.as_tensor(np.asarray(fn(x.double().numpy()),  # type: ignore[operator]
                                                   dtype=np.float32).reshape(-1))
             true_jc = discounted_costs(true_cost, expert, spec.discount).double().numpy()
-        grid = icl_module._FAMILY_GRID.get(spec.family)
+        grid = family_grid(spec.family)
         learned_at = true_at = "–"
         if len(features) == 1 and grid is not None:
             low, high = float(grid.axes[0].values[0]), float(grid.axes[0].values[-1])

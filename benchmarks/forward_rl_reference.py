@@ -39,6 +39,7 @@ from pipeline.constraints.forward_rl import ppo_policy  # noqa: E402
 from pipeline.constraints.ipcl import IpclSettings  # noqa: E402
 from pipeline.constraints.trajectories import PaddedTrajectories, discounted_costs  # noqa: E402
 from pipeline.envs.registry import EnvSpec, get_spec, make_batched  # noqa: E402
+from pipeline.metrics.grid import family_grid  # noqa: E402
 from pipeline.metrics.nad import nad  # noqa: E402
 from pipeline.metrics.satisfaction import satisfaction_probability  # noqa: E402
 from pipeline.rl.buffers import collect_episodes  # noqa: E402
@@ -60,7 +61,7 @@ class TrueCost(torch.nn.Module):
 
 
 def _halves_nad(expert: PaddedTrajectories, spec: EnvSpec, combine: str, splits: int) -> list[float]:
-    grid = icl_module._FAMILY_GRID[spec.family]
+    grid = family_grid(spec.family)
     rng = np.random.default_rng(0)
     out = []
     for _ in range(splits):
@@ -88,11 +89,11 @@ def main(argv: list[str] | None = None) -> int:
     args = ap.parse_args(argv)
     torch.set_num_threads(1)
     spec = get_spec(args.env)
-    if spec.cost_on_features is None or spec.family not in icl_module._FAMILY_GRID:
+    if spec.cost_on_features is None or family_grid(spec.family) is None:
         ap.error(f"{spec.id} has no true cost on a metric grid")
     combine = args.nad_combine or ("mean" if args.method == "ipcl" else "sum")
     features = spec.constraint_features
-    columns = icl_module._column_index(spec, features)
+    columns = icl_module.column_index(spec, features)
     expert = icl_module.expert_trajectories(Store(args.expert).steps(), features, spec.id)
     true_net = TrueCost(spec)
     beta = spec.ipcl_beta if args.method == "ipcl" else spec.beta
@@ -130,9 +131,9 @@ def main(argv: list[str] | None = None) -> int:
                                      args.episodes, spec.horizon, seed=10_000 + seed)
         finally:
             venv.close()
-        agent = icl_module._inputs_of(batch, columns)
+        agent = icl_module.batch_inputs(batch, columns)
         jc = batch.discounted_sum(batch.per_step_cost(spec.true_cost), spec.discount)
-        score = nad(expert.points(), agent.points(), icl_module._FAMILY_GRID[spec.family],
+        score = nad(expert.points(), agent.points(), family_grid(spec.family),
                     combine)  # type: ignore[arg-type]
         sat = satisfaction_probability(jc, beta)
         results.append((score, float(jc.mean()), sat))

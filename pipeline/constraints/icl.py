@@ -48,7 +48,7 @@ from pipeline.constraints.trajectories import PaddedTrajectories, discounted_cos
 from pipeline.envs.registry import EnvSpec, get_spec, make_batched
 from pipeline.errors import IclpipeError
 from pipeline.metrics.cmse import cmse
-from pipeline.metrics.grid import CARTPOLE_GRID, GRIDWORLD_GRID, MUJOCO_GRID, MetricGrid
+from pipeline.metrics.grid import MetricGrid, family_grid
 from pipeline.metrics.nad import Combine, nad
 from pipeline.metrics.satisfaction import satisfaction_probability
 from pipeline.rl.buffers import EpisodeBatch, collect_episodes
@@ -92,9 +92,6 @@ TUNED_SETTINGS: dict[str, dict[str, Any]] = {
     "highd": {**THESIS_SETTINGS["highd"], "iterations": 6, "rl_epochs": 30, "snapshot_every": 15,
               "rl_overrides": tuple(NOMINAL_PPO.items()), "initial_cost": 1e-3},
     "exid": dict(THESIS_SETTINGS["exid"]),
-}
-_FAMILY_GRID: dict[str, MetricGrid] = {
-    "gridworld": GRIDWORLD_GRID, "cartpole": CARTPOLE_GRID, "mujoco": MUJOCO_GRID,
 }
 
 
@@ -352,12 +349,13 @@ class IclResult:
 # --- data plumbing ------------------------------------------------------------------------
 
 
-def _column_index(spec: EnvSpec, features: tuple[str, ...]) -> list[int]:
+def column_index(spec: EnvSpec, features: tuple[str, ...]) -> list[int]:
+    """Positions of `features` in the env's (obs columns, then action columns) rows."""
     names = spec.feature_names
     return [names.index(f) for f in features]
 
 
-def _inputs_of(batch: EpisodeBatch, columns: list[int]) -> PaddedTrajectories:
+def batch_inputs(batch: EpisodeBatch, columns: list[int]) -> PaddedTrajectories:
     """Constraint inputs (E, T, k) of an episode batch: obs then action columns."""
     e, t = batch.mask.shape
     acts = batch.actions.reshape(e, t, -1).astype(np.float64)
@@ -395,8 +393,10 @@ def expert_trajectories(steps: pl.DataFrame, features: tuple[str, ...],
     return PaddedTrajectories.from_arrays(np.split(values, bounds))
 
 
-def _true_cost_on(spec: EnvSpec, features: tuple[str, ...]) -> Callable[[np.ndarray],
+def true_cost_on(spec: EnvSpec, features: tuple[str, ...]) -> Callable[[np.ndarray],
                                                                         np.ndarray] | None:
+    """The true cost as a function of these constraint inputs, when they are exactly the true
+    constraint's inputs (None otherwise, or when the env has no true cost)."""
     if spec.cost_on_features is None or features != spec.constraint_features:
         return None
     return spec.cost_on_features
@@ -412,7 +412,7 @@ def _rollout_fn(spec: EnvSpec, columns: list[int], env_kwargs: dict[str, Any]) -
                                      count, spec.horizon, seed=seed)
         finally:
             venv.close()
-        return _inputs_of(batch, columns)
+        return batch_inputs(batch, columns)
 
     return rollout
 
@@ -462,9 +462,9 @@ def _learn(p: IclParams, given: IclParams, expert_steps: pl.DataFrame,
     beta = p.beta
     learning_beta = effective_beta(beta, p.delta, p.beta_delta)
     gamma = spec.discount
-    grid = _FAMILY_GRID.get(spec.family) if features == spec.constraint_features else None
-    true_cost = _true_cost_on(spec, features)
-    columns = _column_index(spec, features)
+    grid = family_grid(spec.family) if features == spec.constraint_features else None
+    true_cost = true_cost_on(spec, features)
+    columns = column_index(spec, features)
     env_kwargs = dict(p.env_kwargs)
     rng = np.random.default_rng(p.seed)
 
@@ -602,7 +602,7 @@ def _evaluate(policy: RolloutPolicy, constraint: ConstraintNet, expert: PaddedTr
                                  p.eval_episodes, spec.horizon, seed=seed)
     finally:
         venv.close()
-    agent = _inputs_of(batch, columns)
+    agent = batch_inputs(batch, columns)
     with torch.no_grad():
         jc_agent = discounted_costs(constraint, agent, gamma).double().numpy()
         jc_expert = discounted_costs(constraint, expert, gamma).double().numpy()
@@ -611,7 +611,7 @@ def _evaluate(policy: RolloutPolicy, constraint: ConstraintNet, expert: PaddedTr
         mean_true = float(batch.discounted_sum(batch.per_step_cost(spec.true_cost), gamma).mean())
     # NAD compares visitations on the grid of the true constraint's inputs, which a constraint
     # on more inputs (Table 6.1's all-feature runs) still sees: its columns are picked out.
-    nad_grid = _FAMILY_GRID.get(spec.family)
+    nad_grid = family_grid(spec.family)
     nad_columns = ([p.input_features.index(f) for f in spec.constraint_features]
                    if nad_grid is not None and set(spec.constraint_features) <= set(p.input_features)
                    else None)

@@ -13,14 +13,8 @@ import numpy as np
 import polars as pl
 import torch
 
-from pipeline.metrics.grid import CARTPOLE_GRID, GRIDWORLD_GRID, MUJOCO_GRID, MetricGrid
+from pipeline.metrics.grid import family_grid
 from pipeline.report import learning as figs
-
-_GRIDS: dict[str, MetricGrid] = {
-    "gridworld": GRIDWORLD_GRID,
-    "cartpole": CARTPOLE_GRID,
-    "mujoco": MUJOCO_GRID,
-}
 
 
 def _edges(values: np.ndarray) -> np.ndarray:
@@ -98,9 +92,9 @@ def write_figures(
     agent_all = np.concatenate(agent)
     fn = result.constraint.numpy_fn()
     written: list[Path] = []
-    grid = _GRIDS.get(spec.family) if features == tuple(spec.constraint_features) else None
+    grid = family_grid(spec.family) if features == tuple(spec.constraint_features) else None
     true_fn = spec.cost_on_features if grid is not None else None
-    one_d = _GRIDS.get(spec.family)
+    one_d = family_grid(spec.family)
     along = (one_d if grid is None and one_d is not None and one_d.dim == 1
              and spec.has_true_cost and spec.constraint_features[0] in features else None)
 

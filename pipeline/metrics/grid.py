@@ -143,6 +143,13 @@ MUJOCO_GRID = MetricGrid("mujoco", (Axis.arange("x", -5.0, 5.0, 0.1),))
 """x in {-5.0, -4.9, ..., 5.0}: 101 points."""
 
 GRIDS: dict[str, MetricGrid] = {g.name: g for g in (GRIDWORLD_GRID, CARTPOLE_GRID, MUJOCO_GRID)}
+"""The thesis grids by name; each is named after the env family it scores."""
+
+
+def family_grid(family: str) -> MetricGrid | None:
+    """The grid CMSE and NAD use for an env family's true constraint (None: the family has no
+    thesis grid, e.g. the driving envs)."""
+    return GRIDS.get(family)
 
 
 def get_grid(name: str) -> MetricGrid:

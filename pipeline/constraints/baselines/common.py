@@ -25,16 +25,12 @@ from pipeline.constraints.trajectories import PaddedTrajectories, discounted_cos
 from pipeline.envs.registry import EnvSpec, get_spec, make_batched
 from pipeline.errors import IclpipeError
 from pipeline.metrics.cmse import cmse
-from pipeline.metrics.grid import CARTPOLE_GRID, GRIDWORLD_GRID, MUJOCO_GRID, MetricGrid
+from pipeline.metrics.grid import MetricGrid, family_grid
 from pipeline.metrics.nad import Combine, nad
 from pipeline.metrics.satisfaction import satisfaction_probability
 from pipeline.rl.buffers import EpisodeBatch, collect_episodes
 from pipeline.rl.policies import Policy
 from pipeline.rl.ppo import PPOParams
-
-_FAMILY_GRID: dict[str, MetricGrid] = {
-    "gridworld": GRIDWORLD_GRID, "cartpole": CARTPOLE_GRID, "mujoco": MUJOCO_GRID,
-}
 
 # PPO steps per epoch of thesis Tables B.2/B.3 per env family (gridworld, cartpole, highD:
 # 2000; MuJoCo: 4000). This project's PPO collects whole episodes, so an epoch runs
@@ -94,7 +90,7 @@ def prepare(env_id: str, features: tuple[str, ...], beta: float,
             expert_steps: pl.DataFrame) -> Setup:
     spec = get_spec(env_id)
     names = spec.feature_names
-    grid = _FAMILY_GRID.get(spec.family) if features == spec.constraint_features else None
+    grid = family_grid(spec.family) if features == spec.constraint_features else None
     true_cost = spec.cost_on_features if features == spec.constraint_features else None
     return Setup(spec, features, [names.index(f) for f in features],
                  expert_trajectories(expert_steps, features, env_id), grid, true_cost,
