@@ -5,9 +5,17 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from pipeline.envs.registry import get_spec
 from pipeline.errors import IclpipeError
 from pipeline.metrics.cmse import cmse, constraint_on_grid
-from pipeline.metrics.grid import CARTPOLE_GRID, GRIDWORLD_GRID, MUJOCO_GRID, Axis, get_grid
+from pipeline.metrics.grid import (
+    CARTPOLE_GRID,
+    GRIDWORLD_GRID,
+    MUJOCO_GRID,
+    Axis,
+    family_grid,
+    get_grid,
+)
 
 
 def test_grid_sizes_match_the_thesis() -> None:
@@ -20,6 +28,14 @@ def test_grid_sizes_match_the_thesis() -> None:
     assert get_grid("cartpole") is CARTPOLE_GRID
     with pytest.raises(IclpipeError):
         get_grid("nope")
+
+
+def test_each_env_family_scores_on_its_thesis_grid() -> None:
+    assert family_grid(get_spec("iclpipe/GridworldB-v0").family) is GRIDWORLD_GRID
+    assert family_grid(get_spec("iclpipe/CartPoleMid-v0").family) is CARTPOLE_GRID
+    assert family_grid(get_spec("iclpipe/HalfCheetahConstrainedIPCL-v0").family) is MUJOCO_GRID
+    # The driving envs have no true constraint, hence no thesis grid.
+    assert family_grid(get_spec("iclpipe/HighwayCarFollowing-v0").family) is None
 
 
 def test_nearest_bins_round_and_clip() -> None:
