@@ -24,6 +24,9 @@ import torch
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
+# The script's own folder is on sys.path when it runs, so its sibling's wrapper is importable.
+from forward_rl_reference import TrueCost  # noqa: E402
+
 from pipeline.constraints import icl as icl_module  # noqa: E402
 from pipeline.constraints.network import load_constraint  # noqa: E402
 from pipeline.constraints.trajectories import discounted_costs  # noqa: E402
@@ -62,10 +65,8 @@ def main(argv: list[str]) -> int:
         true_fn = icl_module.true_cost_on(spec, features)
         true_jc = None
         if true_fn is not None:
-            def true_cost(x: torch.Tensor, fn: object = true_fn) -> torch.Tensor:
-                return torch.as_tensor(np.asarray(fn(x.double().numpy()),  # type: ignore[operator]
-                                                  dtype=np.float32).reshape(-1))
-            true_jc = discounted_costs(true_cost, expert, spec.discount).double().numpy()
+            with torch.no_grad():
+                true_jc = discounted_costs(TrueCost(spec), expert, spec.discount).double().numpy()
         grid = family_grid(spec.family)
         learned_at = true_at = "–"
         if len(features) == 1 and grid is not None:

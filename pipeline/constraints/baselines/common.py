@@ -19,7 +19,7 @@ import numpy as np
 import polars as pl
 import torch
 
-from pipeline.constraints.icl import expert_trajectories
+from pipeline.constraints.icl import expert_trajectories, true_cost_on
 from pipeline.constraints.network import ConstraintNet
 from pipeline.constraints.trajectories import PaddedTrajectories, discounted_costs
 from pipeline.envs.registry import EnvSpec, get_spec, make_batched
@@ -91,7 +91,7 @@ def prepare(env_id: str, features: tuple[str, ...], beta: float,
     spec = get_spec(env_id)
     names = spec.feature_names
     grid = family_grid(spec.family) if features == spec.constraint_features else None
-    true_cost = spec.cost_on_features if features == spec.constraint_features else None
+    true_cost = true_cost_on(spec, features)
     return Setup(spec, features, [names.index(f) for f in features],
                  expert_trajectories(expert_steps, features, env_id), grid, true_cost,
                  float(spec.discount), float(beta))
