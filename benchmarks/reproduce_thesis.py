@@ -150,7 +150,37 @@ def _expert(cell: Cell, work: Path) -> Path:
     return path
 
 
-def _run(cell: Cell, seed: int, work: Path, overrides: dict[str, Any]) -> dict[str, Any]:
+def _record_path(records: Path, cell: Cell, seed: int) -> Path:
+    return records / cell.key / f"seed{seed}.json"
+
+
+def _recorded(records: Path | None, cell: Cell, seed: int) -> dict[str, Any] | None:
+    """A committed run record's metrics (with cpu_seconds), or None when there is none."""
+    if records is None or not _record_path(records, cell, seed).is_file():
+        return None
+    record = json.loads(_record_path(records, cell, seed).read_text())
+    return {**record["metrics"], "cpu_seconds": record["cpu_seconds"]}
+
+
+def _write_record(records: Path, cell: Cell, seed: int, out: Path, cpu_seconds: float) -> None:
+    """Keep a finished run's small files (metrics, resolved params, history, lineage) in one
+    JSON under --records: run directories live in --work, which a new machine does not have,
+    and the table must be rebuilt from what the repository holds."""
+    def load(name: str) -> Any:
+        return json.loads((out / name).read_text())
+
+    record = {"cell": cell.key, "seed": seed, "metrics": load("metrics.json"),
+              "cpu_seconds": cpu_seconds, "params": load("params.json"),
+              "history": load("history.json"), "lineage": load("lineage.json")}
+    path = _record_path(records, cell, seed)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_suffix(".json.tmp")
+    tmp.write_text(json.dumps(record, indent=1, sort_keys=True) + "\n", encoding="utf-8")
+    tmp.replace(path)
+
+
+def _run(cell: Cell, seed: int, work: Path, overrides: dict[str, Any],
+         records: Path | None = None) -> dict[str, Any]:
     from pipeline.constraints.learn_stage import LearnParams, learn
 
     out = work / "runs" / cell.key / f"seed{seed}"
@@ -159,7 +189,12 @@ def _run(cell: Cell, seed: int, work: Path, overrides: dict[str, Any]) -> dict[s
         metrics = dict(json.loads((out / "metrics.json").read_text()))
         if cpu_file.is_file():
             metrics.update(json.loads(cpu_file.read_text()))
+        if records is not None and not _record_path(records, cell, seed).is_file():
+            _write_record(records, cell, seed, out, float(metrics.get("cpu_seconds", "nan")))
         return metrics
+    recorded = _recorded(records, cell, seed)
+    if recorded is not None:
+        return recorded
     out.parent.mkdir(parents=True, exist_ok=True)
     expert = _expert(cell, work)
     given = {**cell.params, **overrides}
@@ -175,6 +210,8 @@ def _run(cell: Cell, seed: int, work: Path, overrides: dict[str, Any]) -> dict[s
     metrics = learn(params, out)
     cpu = {"cpu_seconds": round(time.process_time() - cpu0, 1)}
     cpu_file.write_text(json.dumps(cpu))
+    if records is not None:
+        _write_record(records, cell, seed, out, cpu["cpu_seconds"])
     return {**metrics, **cpu}
 
 
@@ -186,7 +223,7 @@ def _stat(values: list[float]) -> str:
     return f"{mean:.3f} ± {std:.3f}"
 
 
-def _row(cell: Cell, runs: list[dict[str, Any]], seeds: list[int]) -> str:
+def _row(cell: Cell, runs: list[dict[str, Any]]) -> str:
     if not runs:
         cols = ["not run"] * len(METRICS)
         return (f"| {cell.table} | {cell.key} | {cell.env.split('/')[-1]} | {cell.method} | "
@@ -201,7 +238,7 @@ def _row(cell: Cell, runs: list[dict[str, Any]], seeds: list[int]) -> str:
     cpu = [float(r["cpu_seconds"]) for r in runs if "cpu_seconds" in r]
     return (f"| {cell.table} | {cell.key} | {cell.env.split('/')[-1]} | {cell.method} | "
             + " | ".join(cols) + f" | {_stat(wall)} s | {_stat(cpu)} s | "
-            + f"{len(runs)} (seeds {','.join(str(s) for s in seeds[:len(runs)])}) |")
+            + f"{len(runs)} (seeds {','.join(str(r['seed']) for r in runs)}) |")
 
 
 def _thesis(cell: Cell, metric: str) -> str:
@@ -218,6 +255,11 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--out", type=Path, default=ROOT / "docs" / "reproduction.md")
     ap.add_argument("--set", action="append", default=[], metavar="KEY=JSON",
                     help="override a LearnParams field for every run, e.g. --set iterations=5")
+    ap.add_argument("--records", default=None,
+                    help="folder where each finished run's metrics, params, history and lineage "
+                         "are kept as one JSON (commit them), and a run recorded there is not run "
+                         "again; default benchmarks/results/reproduction, or none with --set "
+                         "(a record holds the cell's own settings); 'none' turns it off")
     ap.add_argument("--report-only", action="store_true",
                     help="do not run anything: tabulate the finished runs under --work")
     ap.add_argument("--interleave", action="store_true",
@@ -226,6 +268,7 @@ def main(argv: list[str] | None = None) -> int:
                     help="a line to add under the table (e.g. the commands that made the runs)")
     ap.add_argument("--list", action="store_true", help="list the cells and exit")
     args = ap.parse_args(argv)
+    args.argv = list(sys.argv[1:] if argv is None else argv)
     if args.list:
         for c in CELLS:
             print(f"{c.key:20s} {c.table:8s} {c.env:30s} {c.method:15s} thesis {c.thesis}")
@@ -242,24 +285,28 @@ def main(argv: list[str] | None = None) -> int:
         order = [(c, seed) for seed in seeds for c in chosen]
     else:
         order = [(c, seed) for c in chosen for seed in seeds]
+    default_records = None if overrides else ROOT / "benchmarks" / "results" / "reproduction"
+    records = (default_records if args.records is None
+               else None if args.records == "none" else Path(args.records))
     for cell, seed in order:
-        done = (args.work / "runs" / cell.key / f"seed{seed}" / "metrics.json").is_file()
+        done = ((args.work / "runs" / cell.key / f"seed{seed}" / "metrics.json").is_file()
+                or _recorded(records, cell, seed) is not None)
         if args.report_only and not done:
             continue
         t0 = time.perf_counter()
         print(f"{cell.key} seed {seed} ...", flush=True)
-        metrics = _run(cell, seed, args.work, overrides)
+        metrics = _run(cell, seed, args.work, overrides, records)
         results[cell.key].append(metrics)
         print(f"  cmse {metrics['cmse']} nad {metrics['nad']} sat {metrics['satisfaction']} "
               f"({time.perf_counter() - t0:.0f} s)", flush=True)
-        _write(args, keys, results, seeds)
-    _write(args, keys, results, seeds)
+        _write(args, keys, results)
+    _write(args, keys, results)
     print(args.out.read_text())
     return 0
 
 
-def _write(args: argparse.Namespace, keys: list[str], results: dict[str, list[dict[str, Any]]],
-           seeds: list[int]) -> None:
+def _write(args: argparse.Namespace, keys: list[str],
+           results: dict[str, list[dict[str, Any]]]) -> None:
     from pipeline.provenance import code_version
 
     lines = [
@@ -269,7 +316,7 @@ def _write(args: argparse.Namespace, keys: list[str], results: dict[str, list[di
         "seconds per run (the machine is shared: wall time includes waiting for other jobs).",
         "Cells marked `not run` were selected but have no finished run.",
         "",
-        f"Command: `{' '.join(['python', 'benchmarks/reproduce_thesis.py', *sys.argv[1:]])}`  ",
+        f"Command: `{' '.join(['python', 'benchmarks/reproduce_thesis.py', *args.argv])}`  ",
         f"Machine: {platform.platform()}, {platform.processor() or platform.machine()}, "
         f"{_cpus()} CPU cores visible, torch single-threaded per run; code {code_version()}",
         "",
@@ -279,7 +326,7 @@ def _write(args: argparse.Namespace, keys: list[str], results: dict[str, list[di
     ]
     for cell in CELLS:
         if cell.key in keys:
-            lines.append(_row(cell, results.get(cell.key, []), seeds))
+            lines.append(_row(cell, results.get(cell.key, [])))
     if args.note:
         lines += ["", *[f"- {n}" for n in args.note]]
     args.out.parent.mkdir(parents=True, exist_ok=True)
