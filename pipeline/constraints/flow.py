@@ -85,6 +85,10 @@ class AffineCoupling(nn.Module):
         self.register_buffer("mask", mask.to(torch.float32).clone())
         self.scale_net = _mlp(dim, hidden, nn.Tanh)
         self.translate_net = _mlp(dim, hidden, nn.ReLU)
+        # A mask of all ones (every other block of a 1-D flow: MuJoCo's x) leaves nothing free:
+        # the layer is the identity and its nets get zero gradient, which Adam turns into no
+        # update. Skipping them gives the same numbers and halves a 1-D flow's training time.
+        self.identity = bool(mask.all())
 
     def zero_last_layers(self) -> None:
         for net in (self.scale_net, self.translate_net):
@@ -99,12 +103,16 @@ class AffineCoupling(nn.Module):
         return self.scale_net(x_masked) * free, self.translate_net(x_masked) * free
 
     def forward(self, x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        if self.identity:
+            return x, torch.zeros(x.shape[0], dtype=x.dtype, device=x.device)
         x_masked = x * self.mask
         s, t = self._scale_shift(x_masked)
         y = x_masked + (1.0 - self.mask) * (x * torch.exp(s) + t)
         return y, s.sum(dim=-1)
 
     def inverse(self, y: torch.Tensor) -> torch.Tensor:
+        if self.identity:
+            return y
         y_masked = y * self.mask
         s, t = self._scale_shift(y_masked)
         return y_masked + (1.0 - self.mask) * ((y - t) * torch.exp(-s))

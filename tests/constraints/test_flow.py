@@ -73,3 +73,26 @@ def test_fit_flow_handles_1d_and_constant_columns() -> None:
     const = np.column_stack([rng.integers(0, 7, 300), np.zeros(300)]).astype(float)
     out = fit_flow(const, epochs=3, seed=0).nll(const[:10])
     assert np.all(np.isfinite(out))
+
+
+def test_all_ones_mask_is_the_identity_the_general_formula_gives() -> None:
+    """A 1-D flow's even blocks hide the only input: the shortcut must equal the general
+    masked formula (randomized nets), and training must leave those nets untouched."""
+    g = torch.Generator().manual_seed(3)
+    coupling = AffineCoupling(torch.ones(1)).double()
+    with torch.no_grad():
+        for p in coupling.parameters():
+            p.copy_(torch.randn(p.shape, generator=g, dtype=p.dtype))
+    x = torch.randn(32, 1, generator=g, dtype=torch.float64)
+    y, logdet = coupling(x)
+    s, t = coupling._scale_shift(x * coupling.mask)
+    general = x * coupling.mask + (1.0 - coupling.mask) * (x * torch.exp(s) + t)
+    assert torch.equal(y, general) and torch.equal(logdet, s.sum(dim=-1).abs())
+    assert torch.equal(coupling.inverse(y), x)
+
+    density = fit_flow(np.random.default_rng(0).normal(size=500), epochs=2, seed=4)
+    fresh = RealNVP(1, generator=torch.Generator().manual_seed(4))
+    for trained, initial in zip(density.flow.layers, fresh.layers, strict=True):
+        if isinstance(trained, AffineCoupling) and trained.identity:
+            for a, b in zip(trained.parameters(), initial.parameters(), strict=True):
+                assert torch.equal(a, b)
