@@ -159,7 +159,9 @@ def _recorded(records: Path | None, cell: Cell, seed: int) -> dict[str, Any] | N
     if records is None or not _record_path(records, cell, seed).is_file():
         return None
     record = json.loads(_record_path(records, cell, seed).read_text())
-    return {**record["metrics"], "cpu_seconds": record["cpu_seconds"]}
+    lineage = record["lineage"]
+    return {**record["metrics"], "cpu_seconds": record["cpu_seconds"],
+            "code_version": lineage.get("code_version"), "host": lineage.get("host")}
 
 
 def _write_record(records: Path, cell: Cell, seed: int, out: Path, cpu_seconds: float) -> None:
@@ -189,6 +191,7 @@ def _run(cell: Cell, seed: int, work: Path, overrides: dict[str, Any],
         metrics = dict(json.loads((out / "metrics.json").read_text()))
         if cpu_file.is_file():
             metrics.update(json.loads(cpu_file.read_text()))
+        metrics.update(_made(out))
         if records is not None and not _record_path(records, cell, seed).is_file():
             _write_record(records, cell, seed, out, float(metrics.get("cpu_seconds", "nan")))
         return metrics
@@ -212,7 +215,15 @@ def _run(cell: Cell, seed: int, work: Path, overrides: dict[str, Any],
     cpu_file.write_text(json.dumps(cpu))
     if records is not None:
         _write_record(records, cell, seed, out, cpu["cpu_seconds"])
-    return {**metrics, **cpu}
+    return {**metrics, **cpu, **_made(out)}
+
+
+def _made(out: Path) -> dict[str, Any]:
+    """The code version and host a run directory's lineage records."""
+    if not (out / "lineage.json").is_file():
+        return {}
+    lineage = json.loads((out / "lineage.json").read_text())
+    return {"code_version": lineage.get("code_version"), "host": lineage.get("host")}
 
 
 def _stat(values: list[float]) -> str:
@@ -327,6 +338,11 @@ def _write(args: argparse.Namespace, keys: list[str],
     for cell in CELLS:
         if cell.key in keys:
             lines.append(_row(cell, results.get(cell.key, [])))
+    made = sorted({(str(r.get("code_version")), str(r.get("host")))
+                   for runs in results.values() for r in runs if r.get("code_version")})
+    if made:
+        lines += ["", "Runs made at code (host): "
+                  + ", ".join(f"{code} ({host})" for code, host in made)]
     if args.note:
         lines += ["", *[f"- {n}" for n in args.note]]
     args.out.parent.mkdir(parents=True, exist_ok=True)

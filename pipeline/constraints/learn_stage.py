@@ -203,6 +203,9 @@ def learn(params: LearnParams, out: Path, *, force: bool = False) -> dict[str, A
         nad_combine="mean" if params.method in ("ipcl", "icl-beta-delta") else "sum",
     )
     started = utc_now()
+    # The code that runs is the code at the start: a checkout updated during a long run must
+    # not relabel it.
+    version = code_version()
     t0 = time.perf_counter()
     input_hash = sha256_tree(store.path)
     run_params: Any = icl_params.resolved()
@@ -257,7 +260,7 @@ def learn(params: LearnParams, out: Path, *, force: bool = False) -> dict[str, A
                 "stage": "learn",
                 "inputs": {"expert": {"path": str(store.path), "sha256": input_hash}},
                 "params": asdict(params),
-                "code_version": code_version(),
+                "code_version": version,
                 "started": started,
                 "finished": utc_now(),
                 "figures": figures,
