@@ -16,7 +16,8 @@ Gridworld-O (Figure 5.2: no numbers in the thesis) with ICL, ICL beta(1-delta) a
 run is one `iclpipe learn` stage call (the same function the CLI calls) writing a run directory under --work; expert stores
 (`iclpipe ingest rollouts`: 50 trajectories, 100 on MuJoCo as in the thesis code) are made
 once per env under --work/experts. Finished runs are reused (delete them to rerun), so an
-interrupted reproduction resumes. The Markdown table lists every selected cell, with the
+interrupted reproduction resumes; each is also kept as one JSON under --records
+(benchmarks/results/reproduction, committed), which a new machine reuses the same way. The Markdown table lists every selected cell, with the
 cells that did not run marked as such, the command line and the machine.
 """
 
@@ -272,7 +273,8 @@ def main(argv: list[str] | None = None) -> int:
                          "again; default benchmarks/results/reproduction, or none with --set "
                          "(a record holds the cell's own settings); 'none' turns it off")
     ap.add_argument("--report-only", action="store_true",
-                    help="do not run anything: tabulate the finished runs under --work")
+                    help="do not run anything: tabulate the finished runs under --work and "
+                         "in --records")
     ap.add_argument("--interleave", action="store_true",
                     help="run seed 1 of every selected cell first, then seed 2, ...")
     ap.add_argument("--note", action="append", default=[],
