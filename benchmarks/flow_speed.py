@@ -16,6 +16,7 @@ import argparse
 import contextlib
 import sys
 import time
+from collections.abc import Callable
 from pathlib import Path
 from unittest import mock
 
@@ -28,9 +29,9 @@ sys.path.insert(0, str(ROOT))
 from pipeline.constraints import flow as flow_module  # noqa: E402
 
 
-def _general_init(original: object) -> object:
+def _general_init(original: Callable[..., None]) -> Callable[..., None]:
     def init(self: flow_module.AffineCoupling, *args: object, **kwargs: object) -> None:
-        original(self, *args, **kwargs)  # type: ignore[operator]
+        original(self, *args, **kwargs)
         self.identity = False
 
     return init

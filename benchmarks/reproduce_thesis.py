@@ -160,12 +160,12 @@ def _recorded(records: Path | None, cell: Cell, seed: int) -> dict[str, Any] | N
     if records is None or not _record_path(records, cell, seed).is_file():
         return None
     record = json.loads(_record_path(records, cell, seed).read_text())
-    lineage = record["lineage"]
     return {**record["metrics"], "cpu_seconds": record["cpu_seconds"],
-            "code_version": lineage.get("code_version"), "host": lineage.get("host")}
+            **_origin(record["lineage"])}
 
 
-def _write_record(records: Path, cell: Cell, seed: int, out: Path, cpu_seconds: float) -> None:
+def _write_record(records: Path, cell: Cell, seed: int, out: Path,
+                  cpu_seconds: float | None) -> None:
     """Keep a finished run's small files (metrics, resolved params, history, lineage) in one
     JSON under --records: run directories live in --work, which a new machine does not have,
     and the table must be rebuilt from what the repository holds."""
@@ -194,7 +194,7 @@ def _run(cell: Cell, seed: int, work: Path, overrides: dict[str, Any],
             metrics.update(json.loads(cpu_file.read_text()))
         metrics.update(_made(out))
         if records is not None and not _record_path(records, cell, seed).is_file():
-            _write_record(records, cell, seed, out, float(metrics.get("cpu_seconds", "nan")))
+            _write_record(records, cell, seed, out, metrics.get("cpu_seconds"))
         return metrics
     recorded = _recorded(records, cell, seed)
     if recorded is not None:
@@ -223,7 +223,10 @@ def _made(out: Path) -> dict[str, Any]:
     """The code version and host a run directory's lineage records."""
     if not (out / "lineage.json").is_file():
         return {}
-    lineage = json.loads((out / "lineage.json").read_text())
+    return _origin(json.loads((out / "lineage.json").read_text()))
+
+
+def _origin(lineage: dict[str, Any]) -> dict[str, Any]:
     return {"code_version": lineage.get("code_version"), "host": lineage.get("host")}
 
 
@@ -247,7 +250,7 @@ def _row(cell: Cell, runs: list[dict[str, Any]]) -> str:
         vals = [float(r[m]) for r in runs if r.get(m) is not None]
         cols.append(f"{_stat(vals)} [{_thesis(cell, m)}]")
     wall = [float(r["wall_seconds"]) for r in runs]
-    cpu = [float(r["cpu_seconds"]) for r in runs if "cpu_seconds" in r]
+    cpu = [float(r["cpu_seconds"]) for r in runs if r.get("cpu_seconds") is not None]
     return (f"| {cell.table} | {cell.key} | {cell.env.split('/')[-1]} | {cell.method} | "
             + " | ".join(cols) + f" | {_stat(wall)} s | {_stat(cpu)} s | "
             + f"{len(runs)} (seeds {','.join(str(r['seed']) for r in runs)}) |")
@@ -303,7 +306,7 @@ def main(argv: list[str] | None = None) -> int:
                else None if args.records == "none" else Path(args.records))
     for cell, seed in order:
         done = ((args.work / "runs" / cell.key / f"seed{seed}" / "metrics.json").is_file()
-                or _recorded(records, cell, seed) is not None)
+                or (records is not None and _record_path(records, cell, seed).is_file()))
         if args.report_only and not done:
             continue
         t0 = time.perf_counter()
