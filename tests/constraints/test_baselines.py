@@ -13,6 +13,8 @@ import numpy as np
 import polars as pl
 import pytest
 import torch
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from pipeline.constraints.baselines.distributional import gae
 from pipeline.constraints.baselines.gail import GailParams, learn_gail
@@ -103,6 +105,40 @@ def test_quantile_levels_and_huber_loss_by_hand() -> None:
     assert float(quantile_huber_loss(T([[2.0, 2.0]]), T([[0.0]]))) == pytest.approx(1.5)
     # Small errors are quadratic: u = 0.5 -> tau * 0.125 for one atom at tau 0.5.
     assert float(quantile_huber_loss(T([[0.0]]), T([[0.5]]))) == pytest.approx(0.0625)
+
+
+def _pairwise_quantile_huber(pred: torch.Tensor, target: torch.Tensor, kappa: float
+                             ) -> torch.Tensor:
+    """The loss spelt out over every (atom, target) pair, differentiated by autograd."""
+    taus = quantile_levels(pred.shape[1]).to(torch.float64)[None, :, None]
+    u = target.to(torch.float64)[:, None, :] - pred.to(torch.float64)[:, :, None]
+    if kappa == 0:
+        h = u.abs()
+    else:
+        h = torch.where(u.abs() <= kappa, 0.5 * u * u, kappa * (u.abs() - 0.5 * kappa)) / kappa
+    weight = torch.where(u.detach() < 0, 1.0 - taus, taus)
+    return (weight * h).mean(dim=2).sum(dim=1).mean()
+
+
+@settings(max_examples=60, deadline=None)
+@given(st.integers(1, 4), st.integers(1, 7), st.integers(1, 7),
+       st.sampled_from([0.0, 0.5, 1.0, 2.0]), st.booleans(), st.integers(0, 10_000))
+def test_quantile_huber_loss_and_gradient_match_the_pairwise_sum(
+        rows: int, atoms: int, targets: int, kappa: float, ties: bool, seed: int) -> None:
+    gen = torch.Generator().manual_seed(seed)
+    pred = torch.randn(rows, atoms, generator=gen) * 3
+    target = torch.randn(rows, targets, generator=gen) * 3
+    if ties:  # half-integers make exact ties at u = 0 and u = +-kappa
+        pred, target = torch.round(pred * 2) / 2, torch.round(target * 2) / 2
+    p64 = pred.to(torch.float64).requires_grad_()
+    expected = _pairwise_quantile_huber(p64, target, kappa)
+    (expected_grad,) = torch.autograd.grad(expected, p64)
+    p32 = pred.clone().requires_grad_()
+    got = quantile_huber_loss(p32, target, kappa)
+    (got_grad,) = torch.autograd.grad(got, p32)
+    assert got.dtype == torch.float32
+    assert got.item() == pytest.approx(expected.item(), rel=1e-5, abs=1e-6)
+    assert torch.allclose(got_grad.to(torch.float64), expected_grad, rtol=1e-5, atol=1e-7)
 
 
 def test_quantile_loss_minimum_is_the_quantile() -> None:

@@ -22,7 +22,9 @@ conversion, so every learner stores the same kind of net.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Any
 
+import numpy as np
 import torch
 
 _EPS = 1e-6
@@ -118,23 +120,107 @@ def quantile_huber_loss(pred: torch.Tensor, target: torch.Tensor, kappa: float =
 
     mean over batch of sum_i mean_j |tau_i - 1[u_ij < 0]| * H_kappa(u_ij) / kappa, with
     u_ij = target_j - pred_i and H the Huber loss (kappa = 0: the plain quantile loss).
+    The target carries no gradient (a TD target).
+
+    Computed from the sorted targets instead of the B x N x M pairs: for each atom the
+    targets split into four runs (u < -kappa, -kappa <= u < 0, 0 <= u <= kappa, u > kappa)
+    on each of which the loss is linear or quadratic in the target, so prefix sums of t and
+    t^2 (float64) give the loss and its gradient in O(B (N + M) log(N + M)). With UAICRL's 100 x
+    100 atoms this is many times cheaper than the dense pairs, whose memory traffic was the
+    largest single cost of a distributional PPO update.
     """
     if pred.ndim != 2 or target.ndim != 2 or pred.shape[0] != target.shape[0]:
         raise ValueError(f"pred (B, N) and target (B, M) expected, got {tuple(pred.shape)} "
                          f"and {tuple(target.shape)}")
     if kappa < 0:
         raise ValueError(f"kappa must be >= 0, got {kappa}")
-    taus = quantile_levels(pred.shape[1]).to(pred.dtype)[None, :, None]
-    p3 = pred[:, :, None].expand(-1, -1, target.shape[1])
-    t3 = target.detach().to(pred.dtype)[:, None, :].expand_as(p3)
-    # The fused huber kernel over the (B, N, M) pairs is about 3x faster than spelling it out.
+    return _SortedQuantileHuber.apply(pred, target.detach(), float(kappa))
+
+
+def _target_counts(ts: np.ndarray, below: np.ndarray, at_or_below: np.ndarray) -> np.ndarray:
+    """Per row, how many of the sorted targets ts (B, M) lie strictly under each query of
+    `below` and at or under each query of `at_or_below` (both (B, *)); columns in that order.
+
+    One argsort of queries and targets together: a query's count is the number of targets
+    sorted before it. A stable sort with `below` first and `at_or_below` last puts tied
+    targets after the first kind and before the second. Without `at_or_below` queries tied
+    targets may fall either side, which the callers accept only where the loss is smooth.
+    """
+    nb, m = below.shape[1], ts.shape[1]
+    values = np.concatenate([below, ts, at_or_below], axis=1)
+    order = np.argsort(values, axis=1, kind="stable" if at_or_below.shape[1] else "quicksort")
+    is_target = (order >= nb) & (order < nb + m)
+    before = np.cumsum(is_target, axis=1)
+    counts = np.empty_like(before)
+    np.put_along_axis(counts, order, before, axis=1)
+    return np.concatenate([counts[:, :nb], counts[:, nb + m:]], axis=1)
+
+
+def _sorted_quantile_huber(p: np.ndarray, target: np.ndarray, kappa: float
+                           ) -> tuple[float, np.ndarray]:
+    """Summed loss and its gradient in p, float64, before the 1 / (B M) scaling."""
+    b, n = p.shape
+    m = target.shape[1]
+    ts = np.sort(target, axis=1)
+    s1 = np.zeros((b, m + 1))
+    np.cumsum(ts, axis=1, out=s1[:, 1:])                           # s1[:, j] = sum of t_<j
+    tau = (2.0 * np.arange(n) + 1.0) / (2.0 * n)
+    under = 1.0 - tau                     # weight of targets under the atom (u < 0)
+    total = s1[:, -1:]
+
+    def prefix(sums: np.ndarray, count: np.ndarray) -> np.ndarray:
+        return np.take_along_axis(sums, count, axis=1)
+
     if kappa == 0:
-        elementwise = (t3 - p3).abs()
-    else:
-        elementwise = torch.nn.functional.huber_loss(p3, t3, reduction="none", delta=kappa) / kappa
-    with torch.no_grad():
-        weight = torch.where(t3 < p3, 1.0 - taus, taus)
-    return (weight * elementwise).mean(dim=2).sum(dim=1).mean()
+        # u = 0 ties must count on neither side: |u| has gradient 0 there.
+        counts = _target_counts(ts, p, p)
+        lo, hi = counts[:, :n], counts[:, n:]
+        n_above = m - hi
+        loss = under * (lo * p - prefix(s1, lo)) + tau * (total - prefix(s1, hi) - n_above * p)
+        return float(loss.sum()), under * lo - tau * n_above
+    # The loss is continuously differentiable in u away from u = 0, where both sides'
+    # terms vanish, so a tied target may sit in either neighbouring run.
+    k = kappa
+    s2 = np.zeros((b, m + 1))
+    np.cumsum(ts * ts, axis=1, out=s2[:, 1:])
+    counts = _target_counts(ts, np.concatenate([p - k, p, p + k], axis=1), np.empty((b, 0)))
+    a, mid, z = counts[:, :n], counts[:, n:2 * n], counts[:, 2 * n:]
+    s1a, s1m, s1z = prefix(s1, a), prefix(s1, mid), prefix(s1, z)
+    s2a, s2m, s2z = prefix(s2, a), prefix(s2, mid), prefix(s2, z)
+
+    def squares(s2_run: np.ndarray, s1_run: np.ndarray, count: np.ndarray) -> np.ndarray:
+        # sum over a run of (t - p)^2, clamped at 0 against the prefix sums' rounding
+        return np.maximum(s2_run - 2.0 * p * s1_run + count * p * p, 0.0)
+
+    far_under = a * (p - 0.5 * k) - s1a                             # sum of |u| - k/2
+    near_under = squares(s2m - s2a, s1m - s1a, mid - a) / (2.0 * k)
+    near_over = squares(s2z - s2m, s1z - s1m, z - mid) / (2.0 * k)
+    far_over = (total - s1z) - (m - z) * (p + 0.5 * k)
+    loss = under * (far_under + near_under) + tau * (near_over + far_over)
+    grad = (under * (a + ((mid - a) * p - (s1m - s1a)) / k)
+            + tau * (((z - mid) * p - (s1z - s1m)) / k - (m - z)))
+    return float(loss.sum()), grad
+
+
+class _SortedQuantileHuber(torch.autograd.Function):
+    """The quantile Huber loss with its gradient in pred, both from prefix sums (NumPy:
+    its small-array sorts are several times faster than torch's on CPU)."""
+
+    @staticmethod
+    def forward(ctx: Any, pred: torch.Tensor, target: torch.Tensor, kappa: float
+                ) -> torch.Tensor:
+        b, m = pred.shape[0], target.shape[1]
+        p = pred.detach().cpu().numpy().astype(np.float64)
+        t = target.detach().cpu().numpy().astype(np.float64)
+        loss, grad = _sorted_quantile_huber(p, t, kappa)
+        scale = 1.0 / (m * b)
+        ctx.save_for_backward(torch.from_numpy(grad * scale).to(pred.dtype))
+        return torch.tensor(loss * scale, dtype=pred.dtype)
+
+    @staticmethod
+    def backward(ctx: Any, grad_output: torch.Tensor) -> tuple[torch.Tensor | None, ...]:
+        (grad,) = ctx.saved_tensors
+        return grad_output * grad, None, None
 
 
 def value_at_risk(atoms: torch.Tensor, level: float) -> torch.Tensor:
