@@ -1,4 +1,4 @@
-"""Cost of UAICRL's quantile Huber loss: the sorted prefix-sum form against the pairwise form.
+"""Cost of UAICRL's forward-step update: its quantile Huber loss and its optimizer step.
 
     nice -n 10 python benchmarks/quantile_loss_speed.py --repeats 3
 
@@ -10,8 +10,10 @@ be shared), best of --repeats:
 
 - the loss alone, forward and backward, per minibatch;
 - one pass of `DistributionalPPO._update` (policy, value and cost-critic minibatch steps of
-  a HalfCheetah-sized learner, the part that dominates a UAICRL run) over --samples samples,
-  with the reference loss patched in and with the current one.
+  a HalfCheetah-sized learner, the part that dominates a UAICRL run) over --samples samples:
+  the reference with the pairwise loss and the step it had before, a for-loop Adam and
+  `clip_grad_norm_` per group; the current one with the prefix-sum loss and the main PPO's
+  fused `JointStep`.
 
 Reported: both times, the ratio reference / current, and the largest differences of loss and
 gradient between the two forms (rounding only: float32 pairs against float64 prefix sums).
@@ -40,6 +42,23 @@ from pipeline.constraints.baselines.losses import (  # noqa: E402
 )
 
 LossFn = Callable[[torch.Tensor, torch.Tensor, float], torch.Tensor]
+
+
+class LoopStep:
+    """The distributional PPO's earlier optimizer step: for-loop Adam, clipping per group."""
+
+    def __init__(self, groups: list[tuple[list[torch.nn.Parameter], float]],
+                 max_norm: float) -> None:
+        self.groups = [params for params, _ in groups]
+        self.opt = torch.optim.Adam([{"params": ps, "lr": lr} for ps, lr in groups])
+        self.max_norm = max_norm
+
+    def __call__(self, loss: torch.Tensor) -> None:
+        self.opt.zero_grad()
+        loss.backward()
+        for params in self.groups:
+            torch.nn.utils.clip_grad_norm_(params, self.max_norm)
+        self.opt.step()
 
 
 def pairwise_quantile_huber(pred: torch.Tensor, target: torch.Tensor, kappa: float = 1.0
@@ -102,9 +121,14 @@ def main(argv: list[str] | None = None) -> int:
     loss_t: dict[str, list[float]] = {"reference": [], "current": []}
     update_t: dict[str, list[float]] = {"reference": [], "current": []}
     fns: dict[str, LossFn] = {"reference": pairwise_quantile_huber, "current": quantile_huber_loss}
+    groups = [(list(learner.policy.parameters()), learner.p.lr),
+              ([*learner.value.parameters(), *learner.critic.parameters()], learner.p.value_lr)]
+    steps: dict[str, Callable[[torch.Tensor], None]] = {
+        "current": learner.step, "reference": LoopStep(groups, learner.p.max_grad_norm)}
     for _ in range(args.repeats):
         for name, fn in fns.items():
             loss_t[name].append(_loss_seconds(fn, pred, target, args.calls))
+            learner.step = steps[name]
             with mock.patch.object(distributional, "quantile_huber_loss", fn):
                 t0 = time.process_time()
                 learner._update(obs, actions, logp, adv, target_v, target_atoms)

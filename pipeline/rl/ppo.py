@@ -238,7 +238,7 @@ def _ppo_loss(policy: Policy, obs: Any, actions: Any, logp_old: torch.Tensor,
     return -surrogate.mean() - entropy_coef * entropy.mean()
 
 
-class _JointStep:
+class JointStep:
     """One Adam over several networks with one backward pass per minibatch.
 
     The networks' parameter sets are disjoint, so the gradient of the summed loss w.r.t. each
@@ -340,7 +340,7 @@ def _train(params: PPOParams, spec: EnvSpec, gamma: float, beta: float,
     act = policy.act_fn(gen)
 
     value_params = [*value.parameters(), *cost_value.parameters()]
-    joint = _JointStep([(list(policy.parameters()), params.lr), (value_params, params.value_lr)],
+    joint = JointStep([(list(policy.parameters()), params.lr), (value_params, params.value_lr)],
                        params.max_grad_norm)
     feas_opt: torch.optim.Optimizer = (
         torch.optim.SGD(policy.parameters(), lr=params.feasibility_lr)

@@ -30,7 +30,7 @@ from pipeline.constraints.baselines.losses import quantile_huber_loss, value_at_
 from pipeline.envs.registry import get_spec, make_batched
 from pipeline.rl.buffers import EpisodeBatch, collect_episodes
 from pipeline.rl.policies import ValueNet, mlp, obs_scaling
-from pipeline.rl.ppo import PPOParams, make_policy
+from pipeline.rl.ppo import JointStep, PPOParams, make_policy
 
 CostFn = Callable[[np.ndarray, np.ndarray], np.ndarray]
 
@@ -138,10 +138,12 @@ class DistributionalPPO:
             self.value = ValueNet(len(shift), p.hidden, p.activation, shift, scale)
             self.critic = QuantileCritic(len(shift), p.n_quantiles, p.hidden, p.activation,
                                          shift, scale)
-        self.groups = [list(self.policy.parameters()),
-                       [*self.value.parameters(), *self.critic.parameters()]]
-        self.opt = torch.optim.Adam([{"params": self.groups[0], "lr": p.lr},
-                                     {"params": self.groups[1], "lr": p.value_lr}])
+        # The main PPO's fused Adam step with per-group clipping: the same update as an Adam
+        # and clip_grad_norm_ per group, at a quarter of the for-loop Adam's CPU time.
+        self.step: Callable[[torch.Tensor], None] = JointStep(
+            [(list(self.policy.parameters()), p.lr),
+             ([*self.value.parameters(), *self.critic.parameters()], p.value_lr)],
+            p.max_grad_norm)
         self.gen = torch.Generator().manual_seed(p.seed)
         self.rng = np.random.default_rng(p.seed)
         self.act = self.policy.act_fn(self.gen)
@@ -242,8 +244,4 @@ class DistributionalPPO:
                 o = obs_t[idx]
                 v_loss = ((self.value(o) - target_v[idx]) ** 2).mean()
                 z_loss = quantile_huber_loss(self.critic(o), target_atoms[idx], p.kappa)
-                self.opt.zero_grad()
-                (pi_loss + p.value_coef * (v_loss + z_loss)).backward()
-                for params in self.groups:
-                    torch.nn.utils.clip_grad_norm_(params, p.max_grad_norm)
-                self.opt.step()
+                self.step(pi_loss + p.value_coef * (v_loss + z_loss))

@@ -145,14 +145,16 @@ def _target_counts(ts: np.ndarray, below: np.ndarray, at_or_below: np.ndarray) -
     sorted before it. A stable sort with `below` first and `at_or_below` last puts tied
     targets after the first kind and before the second. Without `at_or_below` queries tied
     targets may fall either side, which the callers accept only where the loss is smooth.
+    (Flat indexing and int32 sums: NumPy's per-axis gather/scatter are slower at this size.)
     """
-    nb, m = below.shape[1], ts.shape[1]
+    b, nb, m = ts.shape[0], below.shape[1], ts.shape[1]
     values = np.concatenate([below, ts, at_or_below], axis=1)
+    width = values.shape[1]
     order = np.argsort(values, axis=1, kind="stable" if at_or_below.shape[1] else "quicksort")
     is_target = (order >= nb) & (order < nb + m)
-    before = np.cumsum(is_target, axis=1)
-    counts = np.empty_like(before)
-    np.put_along_axis(counts, order, before, axis=1)
+    before = np.cumsum(is_target, axis=1, dtype=np.int32)
+    counts = np.empty((b, width), dtype=np.intp)
+    counts.ravel()[order + np.arange(0, b * width, width)[:, None]] = before
     return np.concatenate([counts[:, :nb], counts[:, nb + m:]], axis=1)
 
 
@@ -168,8 +170,10 @@ def _sorted_quantile_huber(p: np.ndarray, target: np.ndarray, kappa: float
     under = 1.0 - tau                     # weight of targets under the atom (u < 0)
     total = s1[:, -1:]
 
+    rows = np.arange(0, b * (m + 1), m + 1)[:, None]
+
     def prefix(sums: np.ndarray, count: np.ndarray) -> np.ndarray:
-        return np.take_along_axis(sums, count, axis=1)
+        return sums.ravel()[count + rows]                             # sums[row, count]
 
     if kappa == 0:
         # u = 0 ties must count on neither side: |u| has gradient 0 there.
