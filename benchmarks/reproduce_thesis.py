@@ -164,22 +164,64 @@ def _recorded(records: Path | None, cell: Cell, seed: int) -> dict[str, Any] | N
             **_origin(record["lineage"])}
 
 
+def _grid_costs(cell: Cell, out: Path) -> dict[str, Any] | None:
+    """The run's learned cost at every point of its env's metric grid (what CMSE compares),
+    or None where the constraint's inputs are not the grid's (Table 6.1's all-feature runs,
+    envs without a thesis grid) or the run has no constraint file."""
+    from pipeline.constraints.network import load_constraint
+    from pipeline.envs.registry import get_spec
+    from pipeline.metrics.grid import family_grid
+
+    spec = get_spec(cell.env)
+    grid = family_grid(spec.family)
+    weights = out / "constraint.safetensors"
+    if grid is None or not weights.is_file():
+        return None
+    net = load_constraint(weights)
+    if tuple(net.feature_names) != tuple(spec.constraint_features):
+        return None
+    points = grid.points()
+    values = net.numpy_fn()(points.astype("float32"))
+    return {"grid": grid.name, "axes": list(grid.axis_names),
+            "points": [[float(v) for v in row] for row in points],
+            "values": [round(float(v), 6) for v in values]}
+
+
 def _write_record(records: Path, cell: Cell, seed: int, out: Path,
                   cpu_seconds: float | None) -> None:
-    """Keep a finished run's small files (metrics, resolved params, history, lineage) in one
-    JSON under --records: run directories live in --work, which a new machine does not have,
-    and the table must be rebuilt from what the repository holds."""
+    """Keep a finished run's small files (metrics, resolved params, history, lineage) and its
+    learned cost on the metric grid in one JSON under --records: run directories live in
+    --work, which a new machine does not have, and the table and the figure must be rebuilt
+    from what the repository holds."""
     def load(name: str) -> Any:
         return json.loads((out / name).read_text())
 
     record = {"cell": cell.key, "seed": seed, "metrics": load("metrics.json"),
               "cpu_seconds": cpu_seconds, "params": load("params.json"),
-              "history": load("history.json"), "lineage": load("lineage.json")}
+              "history": load("history.json"), "lineage": load("lineage.json"),
+              "grid_costs": _grid_costs(cell, out)}
+    _store_record(records, cell, seed, record)
+
+
+def _store_record(records: Path, cell: Cell, seed: int, record: dict[str, Any]) -> None:
     path = _record_path(records, cell, seed)
     path.parent.mkdir(parents=True, exist_ok=True)
     tmp = path.with_suffix(".json.tmp")
     tmp.write_text(json.dumps(record, indent=1, sort_keys=True) + "\n", encoding="utf-8")
     tmp.replace(path)
+
+
+def _add_grid_costs(records: Path, cell: Cell, seed: int, out: Path) -> None:
+    """Give a record written before records held the grid costs those of its run directory,
+    when that directory is still here; nothing else in the record changes."""
+    path = _record_path(records, cell, seed)
+    record = json.loads(path.read_text())
+    if "grid_costs" in record or not (out / "metrics.json").is_file():
+        return
+    if json.loads((out / "metrics.json").read_text()) != record["metrics"]:
+        return  # another run under the same name: its weights are not this record's
+    record["grid_costs"] = _grid_costs(cell, out)
+    _store_record(records, cell, seed, record)
 
 
 def _run(cell: Cell, seed: int, work: Path, overrides: dict[str, Any],
@@ -195,6 +237,8 @@ def _run(cell: Cell, seed: int, work: Path, overrides: dict[str, Any],
         metrics.update(_made(out))
         if records is not None and not _record_path(records, cell, seed).is_file():
             _write_record(records, cell, seed, out, metrics.get("cpu_seconds"))
+        elif records is not None:
+            _add_grid_costs(records, cell, seed, out)
         return metrics
     recorded = _recorded(records, cell, seed)
     if recorded is not None:
@@ -282,6 +326,10 @@ def main(argv: list[str] | None = None) -> int:
                     help="run seed 1 of every selected cell first, then seed 2, ...")
     ap.add_argument("--note", action="append", default=[],
                     help="a line to add under the table (e.g. the commands that made the runs)")
+    ap.add_argument("--figure", type=Path, default=None,
+                    help="also draw every selected cell's learned cost over x (the MuJoCo "
+                         "cells: one panel per cell, each seed and their mean, the true cost "
+                         "dashed) into this PNG, from the records or run directories")
     ap.add_argument("--list", action="store_true", help="list the cells and exit")
     args = ap.parse_args(argv)
     args.argv = list(sys.argv[1:] if argv is None else argv)
@@ -317,8 +365,56 @@ def main(argv: list[str] | None = None) -> int:
               f"({time.perf_counter() - t0:.0f} s)", flush=True)
         _write(args, keys, results)
     _write(args, keys, results)
+    if args.figure is not None:
+        _figure(args.figure, [c for c in CELLS if c.key in keys], results, args.work, records)
     print(args.out.read_text())
     return 0
+
+
+def _seed_costs(cell: Cell, seed: int, work: Path, records: Path | None
+                ) -> dict[str, Any] | None:
+    """One run's grid costs: from its record when it has them, else from its run directory."""
+    if records is not None and _record_path(records, cell, seed).is_file():
+        costs = json.loads(_record_path(records, cell, seed).read_text()).get("grid_costs")
+        if costs is not None:
+            return dict(costs)
+    out = work / "runs" / cell.key / f"seed{seed}"
+    return _grid_costs(cell, out) if (out / "metrics.json").is_file() else None
+
+
+def _figure(path: Path, cells: list[Cell], results: dict[str, list[dict[str, Any]]],
+            work: Path, records: Path | None) -> None:
+    """Figures 4.14 / 4.16 for every cell with a one-input grid: the learned cost over x of
+    each seed, their mean, and the true cost."""
+    import numpy as np
+
+    from pipeline.envs.registry import get_spec
+    from pipeline.report.learning import constraint_curves_panels
+
+    panels = []
+    for cell in cells:
+        curves: dict[str, Any] = {}
+        xs = None
+        for run in results.get(cell.key, []):
+            costs = _seed_costs(cell, int(run["seed"]), work, records)
+            if costs is None or len(costs["axes"]) != 1:
+                continue
+            xs = np.asarray(costs["points"], dtype=np.float64)[:, 0]
+            curves[f"seed {run['seed']}"] = np.asarray(costs["values"], dtype=np.float64)
+        if xs is None:
+            continue
+        seeds = len(curves)
+        curves["mean"] = np.mean(list(curves.values()), axis=0)
+        true_fn = get_spec(cell.env).cost_on_features
+        truth = (None if true_fn is None
+                 else np.asarray(true_fn(xs[:, None]), dtype=np.float64).reshape(-1))
+        panels.append((f"{cell.key}: {cell.method} on {cell.env.split('/')[-1]}, "
+                       f"{seeds} seed{'s' if seeds > 1 else ''}", xs, curves, truth))
+    if not panels:
+        print(f"no cell with a one-input grid has finished runs; {path} not drawn")
+        return
+    constraint_curves_panels(path, panels, x_label="x", emphasis="mean")
+    print(f"figure: {path} ({len(panels)} cells)")
 
 
 def _write(args: argparse.Namespace, keys: list[str],

@@ -4,7 +4,8 @@
 - agent vs expert accruals (Figures 4.10-4.13),
 - histogram of per-trajectory costs with the beta line (Figures 5.12-5.15),
 - per-iteration CMSE/NAD history (Figure A.1),
-- a constraint on many inputs seen along one of them, over the nominal data (Figures 6.2, 6.3).
+- a constraint on many inputs seen along one of them, over the nominal data (Figures 6.2, 6.3),
+- several runs' constraints over one input, a panel per cell (Figures 4.14, 4.16).
 
 Every function takes plain arrays and writes one PNG; matplotlib runs headless (Agg).
 """
@@ -175,6 +176,41 @@ def constraint_curve(
     fig, ax = plt.subplots(figsize=(6.4, 3.6))
     ax.plot(xs, values, label="learned", color="tab:purple")
     return _finish_cost_axes(fig, ax, path, xs, true_values, x_label, title)
+
+
+def constraint_curves_panels(
+    path: str | Path,
+    panels: Sequence[tuple[str, np.ndarray, Mapping[str, np.ndarray], np.ndarray | None]],
+    *,
+    x_label: str,
+    columns: int = 2,
+    emphasis: str | None = None,
+) -> Path:
+    """Several runs' learned costs over one input, one panel per (title, xs, {label: values},
+    true values): e.g. every seed of each method x robot cell of a reproduction. The curve
+    labelled `emphasis` (say the seeds' mean) is drawn thicker, over the others."""
+    if not panels:
+        raise ValueError("no panels to draw")
+    rows = -(-len(panels) // columns)
+    fig, axes = plt.subplots(rows, columns, figsize=(5.2 * columns, 2.9 * rows), squeeze=False,
+                             sharey=True)
+    for ax, (title, xs, curves, truth) in zip(axes.ravel(), panels, strict=False):
+        for label, values in curves.items():
+            strong = label == emphasis
+            ax.plot(xs, values, label=label, linewidth=2.4 if strong else 1.0,
+                    alpha=1.0 if strong else 0.6, color="tab:purple" if strong else None,
+                    zorder=3 if strong else 2)
+        if truth is not None:
+            ax.step(xs, truth, where="mid", label="true", color="black", linestyle="--")
+        ax.set_ylim(-0.05, 1.05)
+        ax.set_title(title, fontsize=10)
+        ax.set_xlabel(x_label)
+        ax.set_ylabel("cost")
+        ax.legend(fontsize=7, loc="best")
+    for ax in axes.ravel()[len(panels):]:
+        ax.set_visible(False)
+    fig.tight_layout()
+    return _save(fig, path)
 
 
 def constraint_along(
