@@ -80,7 +80,7 @@ def learn_cmd(
     ] = "product",
     features: Annotated[
         str | None,
-        typer.Option("--features", help="Constraint inputs, comma-separated (default: the env's)."),
+        typer.Option("--features", help="Constraint inputs, comma-separated, or 'all' for every state and action feature (default: the env's)."),
     ] = None,
     iterations: Annotated[
         int | None,

@@ -50,7 +50,8 @@ class LearnParams:
     beta_delta: str = "product"
     """For icl-beta-delta: `product` = beta(1-delta) (Theorem 2) or `log` = beta + ln(1-delta)."""
     features: tuple[str, ...] | None = None
-    """Constraint inputs; default the thesis's inputs for the env."""
+    """Constraint inputs; default the thesis's inputs for the env; ("all",): every state and
+    action feature of the env (Table 6.1's all-feature runs)."""
     iterations: int | None = None
     seed: int = 1
     rl_epochs: int | None = None
@@ -152,7 +153,8 @@ def learn(params: LearnParams, out: Path, *, force: bool = False) -> dict[str, A
     env_id = resolve_env_id(params.env)
     spec = get_spec(env_id)
     store = Store(params.expert)
-    features = params.features or tuple(spec.constraint_features)
+    features = (tuple(spec.feature_names) if params.features == ("all",)
+                else params.features or tuple(spec.constraint_features))
     env_kwargs: tuple[tuple[str, Any], ...] = ()
     if spec.family in ("highd", "exid"):
         # Driving envs are built from the expert store itself (pipeline/constraints/driving.py).

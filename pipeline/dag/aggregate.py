@@ -117,7 +117,13 @@ def _label(variables: dict[str, Any], name: str, run: Path) -> str:
             f"use one of its matrix variables or params: {', '.join(sorted(variables))}",
         )
     value = variables[name]
-    return ("true" if value else "false") if isinstance(value, bool) else str(value)
+    if isinstance(value, bool):
+        return "true" if value else "false"
+    if value is None:  # a param left to its default (e.g. learn's features: the env's own)
+        return "default"
+    if isinstance(value, list | tuple):
+        return ",".join(str(v) for v in value)
+    return str(value)
 
 
 def _cell(values: list[float], ddof: int) -> Cell:

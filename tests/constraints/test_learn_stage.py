@@ -142,8 +142,9 @@ def test_empty_and_missing_store(tmp_path: Path, capsys: pytest.CaptureFixture[s
 
 
 def test_mujoco_run_on_every_feature_draws_its_constraint_along_x(tmp_path: Path) -> None:
-    """Table 6.1's all-feature runs: no CMSE (its grid is over x alone), NAD over x, and the
-    constraint drawn along x over the final policy's data (Figures 6.2/6.3)."""
+    """Table 6.1's all-feature runs (features "all": every state and action feature): no CMSE
+    (its grid is over x alone), NAD over x, and the constraint drawn along x over the final
+    policy's data (Figures 6.2/6.3)."""
     from pipeline.constraints.learn_stage import LearnParams, learn
     from pipeline.ingest.rollouts import RolloutsParams, ingest_rollouts
 
@@ -152,13 +153,15 @@ def test_mujoco_run_on_every_feature_draws_its_constraint_along_x(tmp_path: Path
     ingest_rollouts(RolloutsParams(env=env, policy="random", episodes=2, seed=0), store)
     spec = get_spec(env)
     metrics = learn(
-        LearnParams(expert=str(store), env=env, features=spec.feature_names, iterations=1,
+        LearnParams(expert=str(store), env=env, features=("all",), iterations=1,
                     rl_epochs=1, snapshot_every=1, adjust_outer=1, adjust_inner=1,
                     episodes_per_epoch=1, eval_episodes=2, mixture_trajectories=2,
                     flow_epochs=1),
         tmp_path / "run",
     )
     assert metrics["cmse"] is None and metrics["nad"] >= 0.0
+    resolved = json.loads((tmp_path / "run" / "params.json").read_text())["resolved"]
+    assert tuple(resolved["features"]) == spec.feature_names
     figures = tmp_path / "run" / "figures"
     assert (figures / "constraint.png").stat().st_size > 0
     assert (figures / "accruals.png").stat().st_size > 0

@@ -104,6 +104,19 @@ def test_runs_outside_a_pipeline_metrics_as_columns_and_sample_std(tmp_path):
     assert "| B | **5.0 ± 0.0** | **5.0 ± 0.0** |" in md
 
 
+def test_list_and_default_params_label_columns(tmp_path):
+    # Table 6.1: runs on the env's own input (features left None) against every feature.
+    runs = tuple(
+        _run_dir(tmp_path, f"r{i}", {"env": "Ant", "features": f, "seed": i}, {"nad": n})
+        for i, (f, n) in enumerate([(None, 2.0), (None, 3.0), (["all"], 4.0), (["x", "v"], 1.0)])
+    )
+    aggregate(AggregateParams(runs=runs, rows="env", columns="features", metrics=("nad",)),
+              tmp_path / "out")
+    t = json.loads((tmp_path / "out" / "table.json").read_text())["tables"][0]
+    assert t["columns"] == ["default", "all", "x,v"]
+    assert t["rows"][0]["cells"]["default"] == {"mean": 2.5, "std": 0.5, "n": 2}
+
+
 def test_aggregate_refuses_what_it_cannot_read(tmp_path):
     runs = (_run_dir(tmp_path, "r", {"env": "A"}, {"cmse": 1.0, "flag": True}),)
     with pytest.raises(IclpipeError, match="no metric 'nad'"):
