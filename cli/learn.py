@@ -107,6 +107,10 @@ def learn_cmd(
         float,
         typer.Option("--alpha", help="IPCL: weight of the expert term of the adjustment loss."),
     ] = 15.0,
+    ipcl_eps: Annotated[
+        float,
+        typer.Option("--ipcl-eps", help="IPCL: smoothing eps of the indicator of Jc <= beta."),
+    ] = 0.1,
     initial_cost: Annotated[
         float | None,
         typer.Option(
@@ -152,6 +156,7 @@ def learn_cmd(
         adjustment=adjustment,
         nad_tolerance=nad_tolerance,
         alpha=alpha,
+        ipcl_eps=ipcl_eps,
         initial_cost=initial_cost,
         flow_epochs=flow_epochs,
         expert_episodes=expert_episodes,

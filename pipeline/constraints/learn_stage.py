@@ -73,6 +73,9 @@ class LearnParams:
     """Driving envs: learn from at most this many of the store's usable egos (seeded draw)."""
     alpha: float = 15.0
     """IPCL: weight of the expert term of the adjustment loss (15 in the code; 1 Ant/HC)."""
+    ipcl_eps: float = 0.1
+    """IPCL: smoothing of the indicator of Jc <= beta (0.1 in the code; see ipcl.IpclSettings
+    for why the robots' Jc range may want more)."""
     initial_cost: float | None = None
     """ICL and IPCL: the constraint's value everywhere at the start (None: the env family's;
     ICL 1e-3 on highD, else 0.5, see IclParams; IPCL 0.02 on CartPole, else 0.5, see
@@ -97,6 +100,9 @@ class LearnParams:
                 f"initial_cost must lie in (0, 1), got {self.initial_cost}",
                 "pass the constraint's starting value strictly between 0 and 1",
             )
+        if not self.ipcl_eps > 0:
+            raise IclpipeError(f"ipcl_eps must be > 0, got {self.ipcl_eps}",
+                               "pass a positive smoothing with --ipcl-eps")
         if self.beta_delta not in ("product", "log"):
             raise IclpipeError(
                 f"beta_delta must be product or log, got {self.beta_delta!r}",
@@ -175,7 +181,8 @@ def learn(params: LearnParams, out: Path, *, force: bool = False) -> dict[str, A
     if params.method == "ipcl":
         from pipeline.constraints.ipcl import IpclSettings
 
-        given = IpclSettings(alpha=params.alpha, initial_cost=params.initial_cost)
+        given = IpclSettings(alpha=params.alpha, eps=params.ipcl_eps,
+                             initial_cost=params.initial_cost)
         ipcl_settings = replace(given, initial_cost=given.start(spec.family))
     icl_params = IclParams(
         env_id=env_id,

@@ -126,7 +126,7 @@ def test_cli_learn_ipcl_writes_a_run_directory(tmp_path: Path, expert_steps: pl.
     out = tmp_path / "run"
     code = run(["learn", "--method", "ipcl", "--env", "GridworldA", "--expert", str(store),
                 "--out", str(out), "--iterations", "1", "--rl-epochs", "2",
-                "--adjust-steps", "2", "--json"])
+                "--adjust-steps", "2", "--ipcl-eps", "0.2", "--json"])
     assert code == 0
     metrics = json.loads((out / "metrics.json").read_text())
     assert metrics["method"] == "ipcl" and metrics["env"] == ENV
@@ -135,6 +135,7 @@ def test_cli_learn_ipcl_writes_a_run_directory(tmp_path: Path, expert_steps: pl.
     assert (out / "constraint.safetensors").is_file() and (out / "history.json").is_file()
     params = json.loads((out / "params.json").read_text())
     assert params["resolved"]["ipcl"]["initial_cost"] == 0.5  # gridworlds keep the code's start
+    assert params["resolved"]["ipcl"]["eps"] == 0.2
     bad = tmp_path / "bad"
     assert run(["learn", "--method", "ipcl", "--env", "GridworldA", "--expert", str(store),
                 "--out", str(bad), "--initial-cost", "1.5"]) == 1

@@ -122,6 +122,7 @@ def test_ipcl_chapter_methods_default_to_its_beta() -> None:
         (["--beta", "0"], "beta must be > 0"),
         (["--beta", "-1"], "beta must be > 0"),
         (["--delta", "1.5"], "delta must lie in (0, 1)"),
+        (["--ipcl-eps", "0"], "ipcl_eps must be > 0"),
         (["--features", "row,speed"], "lacks the constraint input"),
         (["--env", "iclpipe/CartPoleMR-v0"], "was made from iclpipe/GridworldA-v0"),
         (["--env", "NoSuchEnv"], "unknown environment id"),
