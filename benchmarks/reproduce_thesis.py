@@ -80,13 +80,15 @@ CELLS: tuple[Cell, ...] = (
     Cell("iclbd-halfcheetah", "5.2-5.4", "iclpipe/HalfCheetahConstrainedIPCL-v0", "icl-beta-delta",
          {"cmse": 0.16, "nad": 7.33, "satisfaction": 0.72}),
     # IPCL on the robots with the code's expert weight alpha 1 and its shorter adjustment
-    # (10 x 10 steps on Ant, 5 x 5 on HalfCheetah; thesis-code-notes.md section 3).
+    # (10 x 10 steps on Ant, 5 x 5 on HalfCheetah; thesis-code-notes.md section 3). On
+    # HalfCheetah the indicator's smoothing is 25 = (beta / 3)^2, not the code's 0.1, whose
+    # loss is flat over that robot's Jc range (docs/reproduction.md, IPCL HalfCheetah).
     Cell("ipcl-ant", "5.2-5.4", "iclpipe/AntConstrainedIPCL-v0", "ipcl",
          {"cmse": 0.13, "nad": 2.75, "satisfaction": 0.72},
          params={"alpha": 1.0, "adjust_outer": 10, "adjust_inner": 10}),
     Cell("ipcl-halfcheetah", "5.2-5.4", "iclpipe/HalfCheetahConstrainedIPCL-v0", "ipcl",
          {"cmse": 0.08, "nad": 6.62, "satisfaction": 0.61},
-         params={"alpha": 1.0, "adjust_outer": 5, "adjust_inner": 5}),
+         params={"alpha": 1.0, "adjust_outer": 5, "adjust_inner": 5, "ipcl_eps": 25.0}),
     # Baselines (issue 9): Tables 4.2-4.5 (GAIL-Constraint, ICRL) and 5.2-5.4 (UAICRL).
     *(
         Cell(f"{key}-{env_key}", table, f"iclpipe/{env}-v0", method, values)
