@@ -125,9 +125,10 @@ def quantile_huber_loss(pred: torch.Tensor, target: torch.Tensor, kappa: float =
     Computed from the sorted targets instead of the B x N x M pairs: for each atom the
     targets split into four runs (u < -kappa, -kappa <= u < 0, 0 <= u <= kappa, u > kappa)
     on each of which the loss is linear or quadratic in the target, so prefix sums of t and
-    t^2 (float64) give the loss and its gradient in O(B (N + M) log(N + M)). With UAICRL's 100 x
-    100 atoms this is many times cheaper than the dense pairs, whose memory traffic was the
-    largest single cost of a distributional PPO update.
+    t^2 (float64) give the loss and its gradient in O(B (N + M) log(N + M)). With UAICRL's
+    100 x 100 atoms this is about 5 times cheaper than the dense pairs, whose memory traffic
+    was the largest single cost of a distributional PPO update
+    (benchmarks/quantile_loss_speed.py).
     """
     if pred.ndim != 2 or target.ndim != 2 or pred.shape[0] != target.shape[0]:
         raise ValueError(f"pred (B, N) and target (B, M) expected, got {tuple(pred.shape)} "
