@@ -172,6 +172,7 @@ def _grid_costs(cell: Cell, out: Path) -> dict[str, Any] | None:
     envs without a thesis grid) or the run has no constraint file."""
     from pipeline.constraints.network import load_constraint
     from pipeline.envs.registry import get_spec
+    from pipeline.metrics.cmse import constraint_on_grid
     from pipeline.metrics.grid import family_grid
 
     spec = get_spec(cell.env)
@@ -182,10 +183,10 @@ def _grid_costs(cell: Cell, out: Path) -> dict[str, Any] | None:
     net = load_constraint(weights)
     if tuple(net.feature_names) != tuple(spec.constraint_features):
         return None
-    points = grid.points()
-    values = net.numpy_fn()(points.astype("float32"))
+    # The values CMSE compares: the same grid evaluation the metric makes.
+    values = constraint_on_grid(net.numpy_fn(), grid).reshape(-1)
     return {"grid": grid.name, "axes": list(grid.axis_names),
-            "points": [[float(v) for v in row] for row in points],
+            "points": [[float(v) for v in row] for row in grid.points()],
             "values": [round(float(v), 6) for v in values]}
 
 
