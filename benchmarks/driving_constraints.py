@@ -39,27 +39,25 @@ from __future__ import annotations
 
 import argparse
 import json
-import sys
 import time
 from dataclasses import replace
 from pathlib import Path
 from typing import Any
 
 ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT))
 
-from pipeline.constraints.driving_data import (  # noqa: E402
+from iclpipe.constraints.driving_data import (  # noqa: E402
     HIGHD_S,
     DrivingRolloutsParams,
     driving_rollouts,
 )
-from pipeline.constraints.learn_stage import LearnParams, learn  # noqa: E402
-from pipeline.features.selection import FeatureSelectionParams, select_features  # noqa: E402
-from pipeline.ingest.exid import ExiDIngestParams, ingest_exid  # noqa: E402
-from pipeline.ingest.highd import HighDIngestParams, ingest_highd  # noqa: E402
-from pipeline.ingest.synthetic_exid import ExiDSynthParams, synth_exid  # noqa: E402
-from pipeline.ingest.synthetic_highd import HighDSynthParams, synth_highd  # noqa: E402
-from pipeline.store import Store  # noqa: E402
+from iclpipe.constraints.learn_stage import LearnParams, learn  # noqa: E402
+from iclpipe.features.selection import FeatureSelectionParams, select_features  # noqa: E402
+from iclpipe.ingest.exid import ExiDIngestParams, ingest_exid  # noqa: E402
+from iclpipe.ingest.highd import HighDIngestParams, ingest_highd  # noqa: E402
+from iclpipe.ingest.synthetic_exid import ExiDSynthParams, synth_exid  # noqa: E402
+from iclpipe.ingest.synthetic_highd import HighDSynthParams, synth_highd  # noqa: E402
+from iclpipe.store import Store  # noqa: E402
 
 TOLERANCE = 0.2
 EXPERT_EPISODES = 60

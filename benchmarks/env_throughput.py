@@ -15,8 +15,8 @@ import time
 import gymnasium as gym
 import numpy as np
 
-from pipeline.envs.registry import make_batched
-from pipeline.rl.lp import cmdp_for_env, solve_lp
+from iclpipe.envs.registry import make_batched
+from iclpipe.rl.lp import cmdp_for_env, solve_lp
 
 
 def _rate(venv: gym.vector.VectorEnv, steps: int, seed: int) -> float:

@@ -22,17 +22,16 @@ import numpy as np
 import torch
 
 ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT))
 
 # The script's own folder is on sys.path when it runs, so its sibling's wrapper is importable.
 from forward_rl_reference import TrueCost  # noqa: E402
 
-from pipeline.constraints import icl as icl_module  # noqa: E402
-from pipeline.constraints.network import load_constraint  # noqa: E402
-from pipeline.constraints.trajectories import discounted_costs  # noqa: E402
-from pipeline.envs.registry import get_spec  # noqa: E402
-from pipeline.metrics.grid import family_grid  # noqa: E402
-from pipeline.store import Store  # noqa: E402
+from iclpipe.constraints import icl as icl_module  # noqa: E402
+from iclpipe.constraints.network import load_constraint  # noqa: E402
+from iclpipe.constraints.trajectories import discounted_costs  # noqa: E402
+from iclpipe.envs.registry import get_spec  # noqa: E402
+from iclpipe.metrics.grid import family_grid  # noqa: E402
+from iclpipe.store import Store  # noqa: E402
 
 
 def _crossing(fn: object, low: float, high: float) -> float | None:

@@ -5,7 +5,7 @@
    printed), time ratio with 1 thread (CPU time) and with threads (wall time). scipy spends
    most of its time in `kstwo.sf` (the asymptotic p-value, one element at a time in Python,
    0.1-0.4 s each at n = 1e5); iclpipe computes all p-values in one vectorized pass
-   (`pipeline.features.kolmogorov`). Both parts are also timed on their own.
+   (`iclpipe.features.kolmogorov`). Both parts are also timed on their own.
 2. CIFE, DISR, CMIM, MRMR and JMI on 24 discrete features x 20k rows against
    `skfeature-chappers` (`skfeature.function.information_theoretical_based`): time ratio, and
    the selection order. Where the orders differ, every pick of the reference is checked against
@@ -26,9 +26,9 @@ from typing import Any
 import numpy as np
 import scipy.stats
 
-from pipeline.features.information import METHODS, MiTerms, SymbolData, rank_mi, score_candidates
-from pipeline.features.kolmogorov import kstwo_sf
-from pipeline.features.ks import default_workers, ks_2samp_many
+from iclpipe.features.information import METHODS, MiTerms, SymbolData, rank_mi, score_candidates
+from iclpipe.features.kolmogorov import kstwo_sf
+from iclpipe.features.ks import default_workers, ks_2samp_many
 
 FORMULAS = {
     "mrmr": "I(f;y) - 1/|S| sum I(f;f_j)",

@@ -14,7 +14,6 @@ from __future__ import annotations
 
 import argparse
 import contextlib
-import sys
 import time
 from collections.abc import Callable
 from pathlib import Path
@@ -24,9 +23,8 @@ import numpy as np
 import torch
 
 ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT))
 
-from pipeline.constraints import flow as flow_module  # noqa: E402
+from iclpipe.constraints import flow as flow_module  # noqa: E402
 
 
 def _general_init(original: Callable[..., None]) -> Callable[..., None]:

@@ -23,7 +23,6 @@ from __future__ import annotations
 import argparse
 import json
 import statistics
-import sys
 import time
 from dataclasses import replace
 from pathlib import Path
@@ -32,18 +31,17 @@ import numpy as np
 import torch
 
 ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT))
 
-from pipeline.constraints import icl as icl_module  # noqa: E402
-from pipeline.constraints.forward_rl import ppo_policy  # noqa: E402
-from pipeline.constraints.ipcl import IpclSettings  # noqa: E402
-from pipeline.constraints.trajectories import PaddedTrajectories, discounted_costs  # noqa: E402
-from pipeline.envs.registry import EnvSpec, get_spec, make_batched  # noqa: E402
-from pipeline.metrics.grid import family_grid  # noqa: E402
-from pipeline.metrics.nad import nad  # noqa: E402
-from pipeline.metrics.satisfaction import satisfaction_probability  # noqa: E402
-from pipeline.rl.buffers import collect_episodes  # noqa: E402
-from pipeline.store import Store  # noqa: E402
+from iclpipe.constraints import icl as icl_module  # noqa: E402
+from iclpipe.constraints.forward_rl import ppo_policy  # noqa: E402
+from iclpipe.constraints.ipcl import IpclSettings  # noqa: E402
+from iclpipe.constraints.trajectories import PaddedTrajectories, discounted_costs  # noqa: E402
+from iclpipe.envs.registry import EnvSpec, get_spec, make_batched  # noqa: E402
+from iclpipe.metrics.grid import family_grid  # noqa: E402
+from iclpipe.metrics.nad import nad  # noqa: E402
+from iclpipe.metrics.satisfaction import satisfaction_probability  # noqa: E402
+from iclpipe.rl.buffers import collect_episodes  # noqa: E402
+from iclpipe.store import Store  # noqa: E402
 
 
 class TrueCost(torch.nn.Module):

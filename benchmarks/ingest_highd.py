@@ -49,8 +49,8 @@ IMPORTS = (
     "pyarrow",
     "pyarrow.parquet",
     "polars",
-    "pipeline.store",
-    "pipeline.ingest.highd",
+    "iclpipe.store",
+    "iclpipe.ingest.highd",
 )
 
 
@@ -63,7 +63,7 @@ def child(mode: str, data: Path, out: Path) -> None:
         imports[name] = _rss_mib()
     import polars as pl
 
-    from pipeline.ingest.highd import HighDIngestParams, ingest_highd
+    from iclpipe.ingest.highd import HighDIngestParams, ingest_highd
 
     base = _rss_mib()
     t0 = time.perf_counter()
@@ -125,8 +125,7 @@ def main() -> None:
         child(args.child, args.data, args.out)
         return
 
-    sys.path.insert(0, str(ROOT))
-    from pipeline.ingest.synthetic_highd import HighDSynthParams, synth_highd
+    from iclpipe.ingest.synthetic_highd import HighDSynthParams, synth_highd
 
     data = args.cache / f"r{args.recordings}-v{args.vehicles}"
     if not data.exists():

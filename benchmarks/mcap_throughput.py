@@ -21,9 +21,9 @@ import numpy as np
 import polars as pl
 from mcap.reader import make_reader
 
-from pipeline.ingest.mcap_export import McapExportParams, export_mcap
-from pipeline.ingest.mcap_ingest import McapIngestParams, ingest_mcap
-from pipeline.store import Feature, Store, write_store
+from iclpipe.ingest.mcap_export import McapExportParams, export_mcap
+from iclpipe.ingest.mcap_ingest import McapIngestParams, ingest_mcap
+from iclpipe.store import Feature, Store, write_store
 
 
 def main() -> None:

@@ -23,7 +23,6 @@ from types import ModuleType
 from typing import Any
 
 ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT))
 
 
 def _reference(rev: str, folder: Path) -> ModuleType:
@@ -32,13 +31,15 @@ def _reference(rev: str, folder: Path) -> ModuleType:
         text = subprocess.run(["git", "show", f"{rev}:pipeline/rl/{name}.py"], cwd=ROOT,
                               check=True, capture_output=True, text=True).stdout
         text = text.replace("from pipeline.rl.policies import", "from ref_policies import")
+        text = text.replace("from pipeline.", "from iclpipe.")
         (folder / f"ref_{name}.py").write_text(text)
-    sys.path.insert(0, str(folder))
-    spec = importlib.util.spec_from_file_location("ref_ppo", folder / "ref_ppo.py")
-    assert spec is not None and spec.loader is not None
-    module = importlib.util.module_from_spec(spec)
-    sys.modules["ref_ppo"] = module  # dataclasses look their module up while being created
-    spec.loader.exec_module(module)
+    module = ModuleType("ref_ppo")
+    for name in ("policies", "ppo"):
+        spec = importlib.util.spec_from_file_location(f"ref_{name}", folder / f"ref_{name}.py")
+        assert spec is not None and spec.loader is not None
+        module = importlib.util.module_from_spec(spec)
+        sys.modules[f"ref_{name}"] = module  # dataclasses look their module up while created
+        spec.loader.exec_module(module)
     return module
 
 
@@ -61,7 +62,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--reference-rev", default=None,
                     help="git revision whose pipeline/rl/ppo.py is the reference (none: skip)")
     args = ap.parse_args(argv)
-    from pipeline.rl import ppo as current
+    from iclpipe.rl import ppo as current
 
     with tempfile.TemporaryDirectory() as tmp:
         versions: list[tuple[str, Any]] = [("current", current)]

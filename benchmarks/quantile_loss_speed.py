@@ -22,7 +22,6 @@ gradient between the two forms (rounding only: float32 pairs against float64 pre
 from __future__ import annotations
 
 import argparse
-import sys
 import time
 import warnings
 from collections.abc import Callable
@@ -33,10 +32,9 @@ import numpy as np
 import torch
 
 ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT))
 
-from pipeline.constraints.baselines import distributional  # noqa: E402
-from pipeline.constraints.baselines.losses import (  # noqa: E402
+from iclpipe.constraints.baselines import distributional  # noqa: E402
+from iclpipe.constraints.baselines.losses import (  # noqa: E402
     quantile_huber_loss,
     quantile_levels,
 )

@@ -21,9 +21,9 @@ import time
 from pathlib import Path
 from typing import Any
 
-from pipeline.envs.registry import get_spec
-from pipeline.features.selection import FeatureSelectionParams, select_features
-from pipeline.ingest.rollouts import RolloutsParams, ingest_rollouts
+from iclpipe.envs.registry import get_spec
+from iclpipe.features.selection import FeatureSelectionParams, select_features
+from iclpipe.ingest.rollouts import RolloutsParams, ingest_rollouts
 
 THESIS: dict[str, dict[str, str]] = {
     "6.4": {"cife": "y, x, action", "disr": "y, x, action", "cmim": "y, x, action",

@@ -34,7 +34,6 @@ from pathlib import Path
 from typing import Any
 
 ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT))
 
 
 @dataclass(frozen=True)
@@ -137,8 +136,8 @@ METRICS = ("cmse", "nad", "satisfaction")
 
 
 def _expert(cell: Cell, work: Path) -> Path:
-    from pipeline.envs.registry import get_spec
-    from pipeline.ingest.rollouts import RolloutsParams, ingest_rollouts
+    from iclpipe.envs.registry import get_spec
+    from iclpipe.ingest.rollouts import RolloutsParams, ingest_rollouts
 
     name = cell.env.split("/")[-1]
     path = work / "experts" / name
@@ -170,10 +169,10 @@ def _grid_costs(cell: Cell, out: Path) -> dict[str, Any] | None:
     """The run's learned cost at every point of its env's metric grid (what CMSE compares),
     or None where the constraint's inputs are not the grid's (Table 6.1's all-feature runs,
     envs without a thesis grid) or the run has no constraint file."""
-    from pipeline.constraints.network import load_constraint
-    from pipeline.envs.registry import get_spec
-    from pipeline.metrics.cmse import constraint_on_grid
-    from pipeline.metrics.grid import family_grid
+    from iclpipe.constraints.network import load_constraint
+    from iclpipe.envs.registry import get_spec
+    from iclpipe.metrics.cmse import constraint_on_grid
+    from iclpipe.metrics.grid import family_grid
 
     spec = get_spec(cell.env)
     grid = family_grid(spec.family)
@@ -229,7 +228,7 @@ def _add_grid_costs(records: Path, cell: Cell, seed: int, out: Path) -> None:
 
 def _run(cell: Cell, seed: int, work: Path, overrides: dict[str, Any],
          records: Path | None = None) -> dict[str, Any]:
-    from pipeline.constraints.learn_stage import LearnParams, learn
+    from iclpipe.constraints.learn_stage import LearnParams, learn
 
     out = work / "runs" / cell.key / f"seed{seed}"
     cpu_file = out.parent / f"seed{seed}.cpu.json"
@@ -250,7 +249,7 @@ def _run(cell: Cell, seed: int, work: Path, overrides: dict[str, Any],
     expert = _expert(cell, work)
     given = {**cell.params, **overrides}
     if given.get("features") == "all":
-        from pipeline.envs.registry import get_spec
+        from iclpipe.envs.registry import get_spec
 
         given["features"] = get_spec(cell.env).feature_names
     params = LearnParams(expert=str(expert), env=cell.env, method=cell.method, seed=seed,
@@ -391,8 +390,8 @@ def _figure(path: Path, cells: list[Cell], results: dict[str, list[dict[str, Any
     each seed, their mean, and the true cost."""
     import numpy as np
 
-    from pipeline.envs.registry import get_spec
-    from pipeline.report.learning import constraint_curves_panels
+    from iclpipe.envs.registry import get_spec
+    from iclpipe.report.learning import constraint_curves_panels
 
     panels = []
     for cell in cells:
@@ -422,7 +421,7 @@ def _figure(path: Path, cells: list[Cell], results: dict[str, list[dict[str, Any
 
 def _write(args: argparse.Namespace, keys: list[str],
            results: dict[str, list[dict[str, Any]]]) -> None:
-    from pipeline.provenance import code_version
+    from iclpipe.provenance import code_version
 
     lines = [
         "# Reproduction of the thesis tables",

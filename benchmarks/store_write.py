@@ -26,7 +26,7 @@ import polars as pl
 import pyarrow as pa
 import pyarrow.parquet as pq
 
-from pipeline.store import Feature, write_store
+from iclpipe.store import Feature, write_store
 
 EPISODE_LEN = 1000
 BATCH_EPISODES = 250

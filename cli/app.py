@@ -15,18 +15,18 @@ import click
 import typer
 from rich.markup import escape
 
-import cli.commands  # noqa: F401 - registers every command on the groups
-from cli.console import err
-from cli.groups import app
-from pipeline import __version__
-from pipeline.errors import IclpipeError
+import iclpipe.cli.commands  # noqa: F401 - registers every command on the groups
+from iclpipe import __version__
+from iclpipe.cli.console import err
+from iclpipe.cli.groups import app
+from iclpipe.errors import IclpipeError
 
 _debug = False
 
 
 def _version(value: bool) -> None:
     if value:
-        from pipeline.provenance import code_version
+        from iclpipe.provenance import code_version
 
         typer.echo(f"iclpipe {code_version()}")
         raise typer.Exit()

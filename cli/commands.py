@@ -1,6 +1,6 @@
 """Imports every command module so each registers its commands on the app."""
 
-from cli import (  # noqa: F401
+from iclpipe.cli import (  # noqa: F401
     envs_cmds,
     features,
     ingest_driving,

@@ -6,8 +6,8 @@ from typing import Annotated
 
 import typer
 
-from cli.console import err, print_json
-from cli.groups import envs_app
+from iclpipe.cli.console import err, print_json
+from iclpipe.cli.groups import envs_app
 
 
 @envs_app.command("list")
@@ -17,7 +17,7 @@ def list_cmd(
     """List every environment id with its state/action features, true constraint, beta, delta."""
     from rich.table import Table
 
-    from pipeline.envs.registry import list_specs
+    from iclpipe.envs.registry import list_specs
 
     specs = list_specs()
     if json_out:

@@ -7,9 +7,9 @@ from typing import Annotated, Any
 
 import typer
 
-from cli.console import err, print_json
-from cli.groups import app
-from pipeline.errors import IclpipeError
+from iclpipe.cli.console import err, print_json
+from iclpipe.cli.groups import app
+from iclpipe.errors import IclpipeError
 
 
 def _parse_bins(text: str) -> int | str:
@@ -84,7 +84,7 @@ def select_features_cmd(
     force: Annotated[bool, typer.Option("--force", help="Replace an existing --out folder.")] = False,
 ) -> None:
     """Rank the state-action features a constraint depends on: expert vs nominal rows (KS2ST, CIFE, DISR, CMIM, MRMR, JMI)."""
-    from pipeline.features.selection import RESULT_KEYS, FeatureSelectionParams, select_features
+    from iclpipe.features.selection import RESULT_KEYS, FeatureSelectionParams, select_features
 
     names = None if features is None else tuple(f.strip() for f in features.split(",") if f.strip())
     params = FeatureSelectionParams(

@@ -7,8 +7,8 @@ from typing import Annotated, Any
 
 import typer
 
-from cli.console import err, print_json
-from cli.groups import ingest_app, synth_app
+from iclpipe.cli.console import err, print_json
+from iclpipe.cli.groups import ingest_app, synth_app
 
 DataDir = Annotated[Path, typer.Argument(help="Folder holding the NN_tracks.csv, NN_tracksMeta.csv and NN_recordingMeta.csv files.")]
 StoreOut = Annotated[Path, typer.Option("--out", help="Path of the trajectory store to write.")]
@@ -54,8 +54,8 @@ def ingest_highd_cmd(
     json_out: JsonOut = False,
 ) -> None:
     """Convert highD recordings into a trajectory store: one episode per vehicle track."""
-    from pipeline.ingest.highd import HighDIngestParams, ingest_highd
-    from pipeline.ingest.recordings import parse_recording_spec
+    from iclpipe.ingest.highd import HighDIngestParams, ingest_highd
+    from iclpipe.ingest.recordings import parse_recording_spec
 
     params = HighDIngestParams(
         data_dir=str(data_dir),
@@ -81,8 +81,8 @@ def ingest_exid_cmd(
     json_out: JsonOut = False,
 ) -> None:
     """Convert exiD recordings into a trajectory store: one episode per lane change."""
-    from pipeline.ingest.exid import ExiDIngestParams, ingest_exid
-    from pipeline.ingest.recordings import parse_recording_spec
+    from iclpipe.ingest.exid import ExiDIngestParams, ingest_exid
+    from iclpipe.ingest.recordings import parse_recording_spec
 
     params = ExiDIngestParams(
         data_dir=str(data_dir),
@@ -137,7 +137,7 @@ def synth_highd_cmd(
     json_out: JsonOut = False,
 ) -> None:
     """Write synthetic highD recordings (IDM/MOBIL traffic) in the exact official format."""
-    from pipeline.ingest.synthetic_highd import HighDSynthParams, synth_highd
+    from iclpipe.ingest.synthetic_highd import HighDSynthParams, synth_highd
 
     params = HighDSynthParams(
         recordings=recordings, vehicles=vehicles, seed=seed, time_gap=time_gap,
@@ -159,7 +159,7 @@ def synth_exid_cmd(
     json_out: JsonOut = False,
 ) -> None:
     """Write synthetic exiD recordings and their Lanelet2 map (data/ and maps/lanelet2/)."""
-    from pipeline.ingest.synthetic_exid import ExiDSynthParams, synth_exid
+    from iclpipe.ingest.synthetic_exid import ExiDSynthParams, synth_exid
 
     params = ExiDSynthParams(recordings=recordings, vehicles=vehicles, seed=seed, time_gap=time_gap)
     _synth_report(synth_exid(params, out, force=force), json_out)

@@ -7,8 +7,8 @@ from typing import Annotated
 
 import typer
 
-from cli.console import err, print_json
-from cli.groups import ingest_app
+from iclpipe.cli.console import err, print_json
+from iclpipe.cli.groups import ingest_app
 
 
 @ingest_app.command("rollouts")
@@ -62,8 +62,8 @@ def rollouts_cmd(
     ] = False,
 ) -> None:
     """Roll out a policy in an environment and write the trajectories as a store."""
-    from cli.store_cmds import store_summary
-    from pipeline.ingest.rollouts import RolloutsParams, ingest_rollouts
+    from iclpipe.cli.store_cmds import store_summary
+    from iclpipe.ingest.rollouts import RolloutsParams, ingest_rollouts
 
     params = RolloutsParams(
         env=env,

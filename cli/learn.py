@@ -8,9 +8,9 @@ from typing import Annotated, Any
 
 import typer
 
-from cli.console import err, print_json
-from cli.groups import app
-from pipeline.errors import IclpipeError
+from iclpipe.cli.console import err, print_json
+from iclpipe.cli.groups import app
+from iclpipe.errors import IclpipeError
 
 
 def _features(text: str | None) -> tuple[str, ...] | None:
@@ -137,7 +137,7 @@ def learn_cmd(
     json_out: Annotated[bool, typer.Option("--json", help="Print metrics.json on stdout.")] = False,
 ) -> None:
     """Learn a constraint from expert demonstrations and write a run directory."""
-    from pipeline.constraints.learn_stage import LearnParams, learn
+    from iclpipe.constraints.learn_stage import LearnParams, learn
 
     params = LearnParams(
         expert=str(expert),

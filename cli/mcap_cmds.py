@@ -7,8 +7,8 @@ from typing import Annotated
 
 import typer
 
-from cli.console import err, print_json
-from cli.groups import export_app, ingest_app
+from iclpipe.cli.console import err, print_json
+from iclpipe.cli.groups import export_app, ingest_app
 
 Force = Annotated[bool, typer.Option("--force", help="Replace the output if it exists.")]
 JsonOut = Annotated[bool, typer.Option("--json", help="Print one JSON object on stdout.")]
@@ -31,7 +31,7 @@ def ingest_mcap_cmd(
     json_out: JsonOut = False,
 ) -> None:
     """Convert an MCAP log (JSON, protobuf or ROS 2 messages) into a trajectory store."""
-    from pipeline.ingest.mcap_ingest import McapIngestParams, ingest_mcap
+    from iclpipe.ingest.mcap_ingest import McapIngestParams, ingest_mcap
 
     params = McapIngestParams(str(file), None if mapping is None else str(mapping))
     info = ingest_mcap(params, out, force=force)
@@ -69,7 +69,7 @@ def export_mcap_cmd(
     json_out: JsonOut = False,
 ) -> None:
     """Write a store as an MCAP file (one JSON channel with a JSON Schema) for MCAP viewers."""
-    from pipeline.ingest.mcap_export import McapExportParams, export_mcap
+    from iclpipe.ingest.mcap_export import McapExportParams, export_mcap
 
     summary = export_mcap(McapExportParams(str(store), topic, gap, compression), out, force=force)
     if json_out:

@@ -8,14 +8,15 @@ from typing import Annotated, Any
 import typer
 from rich.markup import escape
 
-from cli.console import err, print_json
-from cli.groups import app
-from pipeline.errors import IclpipeError
+from iclpipe.cli.console import err, print_json
+from iclpipe.cli.groups import app
+from iclpipe.errors import IclpipeError
 
 PipelineArg = Annotated[
     Path | None,
     typer.Argument(
-        help="Pipeline file (TOML). Default: pipelines/quickstart.toml of the project folder.",
+        help="Pipeline file (TOML). Default: ./pipelines/quickstart.toml, else the bundled "
+        "quickstart run in this folder.",
         show_default=False,
     ),
 ]
@@ -38,25 +39,33 @@ JsonOut = Annotated[bool, typer.Option("--json", help="Print one JSON object on 
 _STYLE = {"cached": "green", "stale": "yellow", "missing": "red"}
 
 
-def _pipeline_file(path: Path | None) -> Path:
+def _pipeline_file(path: Path | None, project: Path | None) -> tuple[Path, Path | None]:
+    """The pipeline file to run and its project folder (None: derive it from the file).
+
+    With no file: the project's own pipelines/quickstart.toml when this folder has one, else
+    the quickstart bundled with the package, run with this folder as its project.
+    """
     if path is not None:
-        return path
-    candidates = [Path.cwd() / "pipelines" / "quickstart.toml"]
-    # The source checkout's own quickstart, for `iclpipe run` from anywhere inside a clone.
-    candidates.append(Path(__file__).resolve().parent.parent / "pipelines" / "quickstart.toml")
-    for candidate in candidates:
-        if candidate.is_file():
-            return candidate
+        return path, project
+    local = Path.cwd() / "pipelines" / "quickstart.toml"
+    if local.is_file():
+        return local, project
+    from importlib import resources
+
+    bundled = Path(str(resources.files("iclpipe.pipelines").joinpath("quickstart.toml")))
+    if bundled.is_file():
+        return bundled, project if project is not None else Path.cwd()
     raise IclpipeError(
-        "no pipeline file given and no pipelines/quickstart.toml in this folder",
+        "no pipeline file given, no pipelines/quickstart.toml in this folder and none bundled",
         "pass a pipeline file: iclpipe run PIPELINE.toml",
     )
 
 
 def _load(path: Path | None, project: Path | None, out_root: Path | None) -> Any:
-    from pipeline.dag.spec import load
+    from iclpipe.dag.spec import load
 
-    return load(_pipeline_file(path), project=project, out_root=out_root)
+    file, proj = _pipeline_file(path, project)
+    return load(file, project=proj, out_root=out_root)
 
 
 @app.command("run")
@@ -92,7 +101,7 @@ def run_cmd(
     Steps whose stage code, params and input contents are unchanged are skipped; a killed run
     resumes from its finished steps.
     """
-    from pipeline.dag import runner
+    from iclpipe.dag import runner
 
     plan = _load(pipeline, project, out_root)
     if dry_run:
@@ -177,7 +186,7 @@ def status_cmd(
         return
     from rich.table import Table
 
-    from pipeline.dag import runner
+    from iclpipe.dag import runner
 
     plan = _load(pipeline, project, out_root)
     rows = runner.status(plan)
@@ -214,7 +223,7 @@ def status_cmd(
 
 
 def _list_stages(json_out: bool) -> None:
-    from pipeline.dag.stages import REGISTRY
+    from iclpipe.dag.stages import REGISTRY
 
     if json_out:
         print_json(

@@ -8,14 +8,14 @@ from typing import Annotated, Any
 import typer
 from rich.table import Table
 
-from cli.console import err, print_json
-from cli.groups import store_app
+from iclpipe.cli.console import err, print_json
+from iclpipe.cli.groups import store_app
 
 StorePath = Annotated[Path, typer.Argument(help="Path of the trajectory store folder.")]
 
 
 def store_summary(path: Path) -> dict[str, Any]:
-    from pipeline.store import Store
+    from iclpipe.store import Store
 
     store = Store(path)
     info = store.info
@@ -87,7 +87,7 @@ def head_cmd(
     """Show the first rows of the steps (or episodes) table."""
     import polars as pl
 
-    from pipeline.store import Store
+    from iclpipe.store import Store
 
     s = Store(store)
     df = (s.scan_episodes() if episodes else s.scan_steps()).head(n).collect()
@@ -106,7 +106,7 @@ def validate_cmd(
     ] = False,
 ) -> None:
     """Check a store against every rule; exit 0 when valid, 1 when not."""
-    from pipeline.store import RULES, validate_store
+    from iclpipe.store import RULES, validate_store
 
     failures = validate_store(store)
     if json_out:

@@ -12,7 +12,7 @@ from functools import lru_cache
 from pathlib import Path
 from typing import Any
 
-from pipeline import __version__
+from iclpipe import __version__
 
 _CHUNK = 1 << 20
 

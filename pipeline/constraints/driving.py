@@ -19,7 +19,7 @@ What the generic `learn` stage needs for an env that is built from a store (thes
   moving towards it; `lane_change_sides(fn, expert_steps)` compares the two on the expert's
   own far-from-the-lane steps, side by side.
 - `driving_metrics(...)` and `write_driving_figures(...)`: what a run directory adds for these
-  envs (metrics.json keys, thesis-style figures); `pipeline.constraints.driving_data` writes
+  envs (metrics.json keys, thesis-style figures); `iclpipe.constraints.driving_data` writes
   the expert and nominal stores for feature selection on driving data.
 """
 
@@ -32,7 +32,7 @@ from typing import Any
 import numpy as np
 import polars as pl
 
-from pipeline.errors import IclpipeError
+from iclpipe.errors import IclpipeError
 
 DRIVING_FAMILIES = ("highd", "exid")
 CHECK_SPEEDS = (20.0, 30.0)
@@ -54,8 +54,8 @@ def is_driving(spec: Any) -> bool:
 
 def _fill_rules(family: str) -> dict[str, pl.Expr]:
     """How each nullable store column reads in the env's observation where it is absent."""
-    from pipeline.envs.highd_replay import SENSING_RANGE, TTC_ABSENT
-    from pipeline.envs.highway import GAP_ABSENT, THW_ABSENT
+    from iclpipe.envs.highd_replay import SENSING_RANGE, TTC_ABSENT
+    from iclpipe.envs.highway import GAP_ABSENT, THW_ABSENT
 
     if family == "highd":
         # The env sees a vehicle ahead only within its sensing range; beyond it, as where
@@ -109,11 +109,11 @@ def usable_episodes(spec: Any, store_path: str | Path) -> np.ndarray:
     """Store episode ids the env uses as egos; the env's own IclpipeError for a store of the
     wrong kind, a store without usable ego tracks, or one it cannot read."""
     if spec.family == "highd":
-        from pipeline.envs.highd_replay import HighDEnvParams, load_traffic
+        from iclpipe.envs.highd_replay import HighDEnvParams, load_traffic
 
         return np.asarray(load_traffic(HighDEnvParams(store=str(store_path))).ego_episode)
     if spec.family == "exid":
-        from pipeline.envs.exid_lane import ExiDEnvParams, load_lane_changes
+        from iclpipe.envs.exid_lane import ExiDEnvParams, load_lane_changes
 
         return np.asarray(load_lane_changes(ExiDEnvParams(store=str(store_path))).ego_episode)
     raise IclpipeError(f"{spec.id} is not a driving env", "use HighDCarFollowing or ExiDLaneChange")
@@ -132,7 +132,7 @@ def prepare_driving_expert(
     replays as egos (at most `max_episodes` of them, drawn with `seed`), nulls filled as the
     env fills them.
     """
-    from pipeline.store import Store
+    from iclpipe.store import Store
 
     egos = usable_episodes(spec, store_path)
     if max_episodes is not None:
@@ -264,7 +264,7 @@ def time_gap_ceiling(
     learner did from what the data allows. None where no expert step near v has a vehicle
     ahead. Needs episode, step, speed and gap_front (absent values filled as the env fills
     them). Where all of an expert's time gaps near v fit in beta, the largest of them."""
-    from pipeline.envs.highd_replay import SENSING_RANGE
+    from iclpipe.envs.highd_replay import SENSING_RANGE
 
     frame = expert_steps.sort("episode", "step")
     speed = frame["speed"].to_numpy().astype(np.float64)
@@ -414,13 +414,13 @@ def write_driving_figures(
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    from pipeline.report import learning as figs
+    from iclpipe.report import learning as figs
 
     folder.mkdir(parents=True, exist_ok=True)
     features = tuple(params.features)
     fn = result.constraint.numpy_fn()
     expert = _split(steps, features)
-    from pipeline.constraints.run_figures import agent_points
+    from iclpipe.constraints.run_figures import agent_points
 
     agent = agent_points(
         result, spec, features, params.eval_episodes, params.seed + 7919, env_kwargs

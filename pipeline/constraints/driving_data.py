@@ -31,7 +31,7 @@ from typing import Any
 import numpy as np
 import polars as pl
 
-from pipeline.errors import IclpipeError
+from iclpipe.errors import IclpipeError
 
 POLICIES = ("replay", "unconstrained", "random")
 NOMINAL_PPO: dict[str, Any] = {
@@ -80,7 +80,7 @@ def _egos(spec: Any, store: str, episodes: int, seed: int) -> np.ndarray:
     """`episodes` of the env's usable egos (all when fewer), drawn with `seed`, sorted. Every
     policy of one (episodes, seed) drives the same egos, so expert and nominal rows differ by
     behaviour only, not by which recorded vehicles (lanes, traffic) they start from."""
-    from pipeline.constraints.driving import usable_episodes
+    from iclpipe.constraints.driving import usable_episodes
 
     egos = usable_episodes(spec, store)
     rng = np.random.default_rng(seed)
@@ -88,7 +88,7 @@ def _egos(spec: Any, store: str, episodes: int, seed: int) -> np.ndarray:
 
 
 def _recorded_actions(spec: Any, store: str, chosen: np.ndarray) -> Callable[..., np.ndarray]:
-    from pipeline.store import Store
+    from iclpipe.store import Store
 
     name = _RECORDED_ACTION[spec.family]
     rec = (
@@ -111,7 +111,7 @@ def _drive(
     spec: Any, store: str, chosen: np.ndarray, act: Callable[..., np.ndarray], seed: int
 ) -> dict[str, np.ndarray]:
     """One episode per chosen ego, all lanes at once, actions from act(obs, t)."""
-    from pipeline.envs.registry import make_batched
+    from iclpipe.envs.registry import make_batched
 
     n = len(chosen)
     venv = make_batched(spec.id, n, seed=seed, autoreset_mode="Disabled", store=store)
@@ -155,7 +155,7 @@ def _policy(
         rng = np.random.default_rng(params.seed)
         low, high = (-5.0, 5.0) if spec.family == "highd" else (-3.0, 3.0)
         return (lambda obs, t: rng.uniform(low, high, size=(len(obs), 1))), {"trainer": "random"}
-    from pipeline.rl.ppo import PPOParams, train_ppo
+    from iclpipe.rl.ppo import PPOParams, train_ppo
 
     t0 = time.perf_counter()
     result = train_ppo(
@@ -231,9 +231,9 @@ def rollout_egos(spec: Any, nominal_info: Any, store: str, count: int, seed: int
 
 def driving_rollouts(params: DrivingRolloutsParams, out: Path, *, force: bool = False) -> Any:
     """Write the chosen policy's trajectories in the driving env as a trajectory store."""
-    from pipeline.envs.registry import get_spec, resolve_env_id
-    from pipeline.provenance import file_records
-    from pipeline.store import Feature, StoreBatch, write_store
+    from iclpipe.envs.registry import get_spec, resolve_env_id
+    from iclpipe.provenance import file_records
+    from iclpipe.store import Feature, StoreBatch, write_store
 
     if Path(out).exists() and not force:
         raise IclpipeError(f"{out} already exists", "pass force / --force, or choose another out")

@@ -26,7 +26,7 @@ import numpy as np
 import torch
 from torch import nn
 
-from pipeline.constraints.network import init_linear_
+from iclpipe.constraints.network import init_linear_
 
 
 class ActNorm(nn.Module):

@@ -5,7 +5,7 @@ learned constraint.
   MuJoCo, or PCRL for IPCL through `train_ppo(feasibility_loss=...)`), with its mixture
   snapshots.
 - `lp_policy`: on gridworlds, the exact constrained-optimal policy of the tabular CMDP under
-  the learned cost (pipeline.rl.lp), ICL's tuned default there (see IclParams).
+  the learned cost (iclpipe.rl.lp), ICL's tuned default there (see IclParams).
 """
 
 from __future__ import annotations
@@ -17,15 +17,15 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 import torch
 
-from pipeline.constraints.ipcl import IpclSettings, pcrl_hook
-from pipeline.constraints.network import ConstraintNet
-from pipeline.envs.registry import EnvSpec
-from pipeline.errors import IclpipeError
-from pipeline.rl.policies import Policy, RolloutPolicy
-from pipeline.rl.ppo import PPOParams, lagrangian_defaults, penalty_fast_defaults, train_ppo
+from iclpipe.constraints.ipcl import IpclSettings, pcrl_hook
+from iclpipe.constraints.network import ConstraintNet
+from iclpipe.envs.registry import EnvSpec
+from iclpipe.errors import IclpipeError
+from iclpipe.rl.policies import Policy, RolloutPolicy
+from iclpipe.rl.ppo import PPOParams, lagrangian_defaults, penalty_fast_defaults, train_ppo
 
 if TYPE_CHECKING:
-    from pipeline.constraints.icl import IclParams
+    from iclpipe.constraints.icl import IclParams
 
 
 def ppo_policy(p: IclParams, spec: EnvSpec, rl_seed: int, learning_beta: float, gamma: float,
@@ -66,7 +66,7 @@ def ppo_policy(p: IclParams, spec: EnvSpec, rl_seed: int, learning_beta: float, 
 
 def _learned_cmdp(spec: EnvSpec, constraint: ConstraintNet, columns: list[int]) -> Any:
     """The gridworld's tabular CMDP with the learned constraint as its cost."""
-    from pipeline.rl.lp import cmdp_for_env
+    from iclpipe.rl.lp import cmdp_for_env
 
     cmdp = cmdp_for_env(spec.id)
     n_states, n_actions = cmdp.costs.shape
@@ -84,10 +84,10 @@ def _learned_cmdp(spec: EnvSpec, constraint: ConstraintNet, columns: list[int]) 
 def lp_policy(spec: EnvSpec, constraint: ConstraintNet, columns: list[int],
                beta: float) -> tuple[RolloutPolicy, float, float]:
     """The exact constrained-optimal gridworld policy under the learned cost (the LP of
-    pipeline.rl.lp with the expert's tie-breaking towards short, low-cost paths), with its
+    iclpipe.rl.lp with the expert's tie-breaking towards short, low-cost paths), with its
     exact expected learned cost and return."""
-    from pipeline.rl.lp import evaluate_policy, solve_lp, tie_broken
-    from pipeline.rl.policies import TabularPolicy
+    from iclpipe.rl.lp import evaluate_policy, solve_lp, tie_broken
+    from iclpipe.rl.policies import TabularPolicy
 
     learned_cmdp = _learned_cmdp(spec, constraint, columns)
     try:
@@ -105,11 +105,11 @@ def lp_policy(spec: EnvSpec, constraint: ConstraintNet, columns: list[int],
 def soft_policy_under(spec: EnvSpec, constraint: ConstraintNet, columns: list[int], beta: float,
                       temperature: float, step_penalty: float) -> tuple[RolloutPolicy, float, float]:
     """The exact maximum-entropy gridworld policy under the learned cost with E[Jc] <= beta
-    (pipeline.rl.soft_vi), or the least-cost soft policy when none meets beta; with its exact
+    (iclpipe.rl.soft_vi), or the least-cost soft policy when none meets beta; with its exact
     expected learned cost and return. The forward step for a soft (stochastic) demonstrator."""
-    from pipeline.rl.lp import evaluate_policy
-    from pipeline.rl.policies import TabularPolicy
-    from pipeline.rl.soft_vi import SoftSettings, solve_soft
+    from iclpipe.rl.lp import evaluate_policy
+    from iclpipe.rl.policies import TabularPolicy
+    from iclpipe.rl.soft_vi import SoftSettings, solve_soft
 
     learned_cmdp = _learned_cmdp(spec, constraint, columns)
     settings = SoftSettings(temperature, step_penalty)

@@ -31,29 +31,29 @@ import numpy as np
 import polars as pl
 import torch
 
-from pipeline.constraints.driving_data import NOMINAL_PPO
-from pipeline.constraints.flow import fit_flow
-from pipeline.constraints.forward_rl import lp_policy, ppo_policy, soft_policy_under
-from pipeline.constraints.ipcl import IpclSettings
-from pipeline.constraints.losses import (
+from iclpipe.constraints.driving_data import NOMINAL_PPO
+from iclpipe.constraints.flow import fit_flow
+from iclpipe.constraints.forward_rl import lp_policy, ppo_policy, soft_policy_under
+from iclpipe.constraints.ipcl import IpclSettings
+from iclpipe.constraints.losses import (
     Hinge,
     icl_adjustment_loss,
     icl_lagrangian_loss,
     ipcl_adjustment_loss,
     update_multiplier,
 )
-from pipeline.constraints.mixture import WEIGHTINGS, PolicyMixture, Weighting
-from pipeline.constraints.network import ConstraintNet
-from pipeline.constraints.trajectories import PaddedTrajectories, discounted_costs
-from pipeline.envs.registry import EnvSpec, get_spec, make_batched
-from pipeline.errors import IclpipeError
-from pipeline.metrics.cmse import cmse
-from pipeline.metrics.grid import MetricGrid, family_grid
-from pipeline.metrics.nad import Combine, nad
-from pipeline.metrics.satisfaction import satisfaction_probability
-from pipeline.rl.buffers import EpisodeBatch, collect_episodes
-from pipeline.rl.policies import RolloutPolicy
-from pipeline.rl.soft_vi import DEFAULT_STEP_PENALTY, DEFAULT_TEMPERATURE
+from iclpipe.constraints.mixture import WEIGHTINGS, PolicyMixture, Weighting
+from iclpipe.constraints.network import ConstraintNet
+from iclpipe.constraints.trajectories import PaddedTrajectories, discounted_costs
+from iclpipe.envs.registry import EnvSpec, get_spec, make_batched
+from iclpipe.errors import IclpipeError
+from iclpipe.metrics.cmse import cmse
+from iclpipe.metrics.grid import MetricGrid, family_grid
+from iclpipe.metrics.nad import Combine, nad
+from iclpipe.metrics.satisfaction import satisfaction_probability
+from iclpipe.rl.buffers import EpisodeBatch, collect_episodes
+from iclpipe.rl.policies import RolloutPolicy
+from iclpipe.rl.soft_vi import DEFAULT_STEP_PENALTY, DEFAULT_TEMPERATURE
 
 BetaDelta = Literal["off", "product", "log"]
 Adjustment = Literal["penalty", "lagrangian"]
@@ -131,7 +131,7 @@ class IclParams:
     "tuned" (the default) uses TUNED_SETTINGS; every departure and why:
 
     - rl_algorithm "lp" on gridworlds: the constrained-RL step is the exact CMDP LP
-      (pipeline.rl.lp, HiGHS, ~0.3 s) under the learned cost, with the expert's tie-breaking
+      (iclpipe.rl.lp, HiGHS, ~0.3 s) under the learned cost, with the expert's tie-breaking
       towards short low-cost paths; when the learned constraint admits no policy (the first,
       untrained one costs ~0.5 per step) the least-cost policy. Why: ICL assumes the forward
       step returns the constrained-optimal policy; 500 PPO epochs per iteration cost ~60 s

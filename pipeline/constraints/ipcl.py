@@ -33,19 +33,19 @@ import numpy as np
 import polars as pl
 import torch
 
-from pipeline.constraints.losses import (
+from iclpipe.constraints.losses import (
     gaussian_log_prob,
     pcrl_feasibility_loss,
     relaxed_log_prob,
     smooth_indicator,
 )
-from pipeline.constraints.network import ConstraintNet
-from pipeline.errors import IclpipeError
-from pipeline.rl.buffers import EpisodeBatch
-from pipeline.rl.policies import CategoricalPolicy, GaussianPolicy, Policy
+from iclpipe.constraints.network import ConstraintNet
+from iclpipe.errors import IclpipeError
+from iclpipe.rl.buffers import EpisodeBatch
+from iclpipe.rl.policies import CategoricalPolicy, GaussianPolicy, Policy
 
 if TYPE_CHECKING:  # icl.py imports this module lazily; avoid the cycle
-    from pipeline.constraints.icl import IclParams, IclResult
+    from iclpipe.constraints.icl import IclParams, IclResult
 
 
 INITIAL_COST: dict[str, float] = {"cartpole": 0.02}
@@ -200,7 +200,7 @@ def learn_ipcl(params: IclParams, expert_steps: pl.DataFrame,
 
     `params.delta` (or settings.delta, or the env's) is the probability level; IPCL needs one.
     """
-    from pipeline.constraints.icl import learn_icl
+    from iclpipe.constraints.icl import learn_icl
 
     settings = settings or IpclSettings()
     delta = settings.delta if settings.delta is not None else params.delta

@@ -23,10 +23,10 @@ from typing import Any, Literal
 
 import numpy as np
 
-from pipeline.constraints.baselines import BASELINE_METHODS
-from pipeline.envs.registry import resolve_env_id
-from pipeline.errors import IclpipeError
-from pipeline.provenance import code_version, host_info, sha256_tree, utc_now
+from iclpipe.constraints.baselines import BASELINE_METHODS
+from iclpipe.envs.registry import resolve_env_id
+from iclpipe.errors import IclpipeError
+from iclpipe.provenance import code_version, host_info, sha256_tree, utc_now
 
 Method = Literal["icl", "icl-beta-delta", "ipcl", "gail-constraint", "icrl", "uaicrl"]
 METHODS: tuple[str, ...] = ("icl", "icl-beta-delta", "ipcl", "gail-constraint", "icrl", "uaicrl")
@@ -141,11 +141,11 @@ def method_beta(params: LearnParams, spec: Any) -> float | None:
 
 def learn(params: LearnParams, out: Path, *, force: bool = False) -> dict[str, Any]:
     """Run the chosen method and write the run directory `out`; returns metrics.json's content."""
-    from pipeline.constraints.icl import IclParams, learn_icl
-    from pipeline.envs.registry import get_spec
-    from pipeline.rl.policies import save_policy
-    from pipeline.store import Store
-    from pipeline.store.atomic import atomic_dir
+    from iclpipe.constraints.icl import IclParams, learn_icl
+    from iclpipe.envs.registry import get_spec
+    from iclpipe.rl.policies import save_policy
+    from iclpipe.store import Store
+    from iclpipe.store.atomic import atomic_dir
 
     if params.method not in BUILT_METHODS:
         raise IclpipeError(
@@ -164,7 +164,7 @@ def learn(params: LearnParams, out: Path, *, force: bool = False) -> dict[str, A
     env_kwargs: tuple[tuple[str, Any], ...] = ()
     if spec.family in ("highd", "exid"):
         # Driving envs are built from the expert store itself (pipeline/constraints/driving.py).
-        from pipeline.constraints.driving import prepare_driving_expert
+        from iclpipe.constraints.driving import prepare_driving_expert
 
         env_kwargs, steps = prepare_driving_expert(spec, store.path, features,
                                                    params.expert_episodes, params.seed)
@@ -179,7 +179,7 @@ def learn(params: LearnParams, out: Path, *, force: bool = False) -> dict[str, A
         )
     ipcl_settings = None
     if params.method == "ipcl":
-        from pipeline.constraints.ipcl import IpclSettings
+        from iclpipe.constraints.ipcl import IpclSettings
 
         given = IpclSettings(alpha=params.alpha, eps=params.ipcl_eps,
                              initial_cost=params.initial_cost)
@@ -219,12 +219,12 @@ def learn(params: LearnParams, out: Path, *, force: bool = False) -> dict[str, A
     input_hash = sha256_tree(store.path)
     run_params: Any = icl_params.resolved()
     if params.method in BASELINE_METHODS:
-        from pipeline.constraints.baselines.run import learn_baseline
+        from iclpipe.constraints.baselines.run import learn_baseline
 
         result: Any = learn_baseline(params.method, params, env_id, features, steps, env_kwargs)
         run_params = result.params
     elif params.method == "ipcl":
-        from pipeline.constraints.ipcl import learn_ipcl
+        from iclpipe.constraints.ipcl import learn_ipcl
 
         result = learn_ipcl(icl_params, steps, ipcl_settings)
     else:
@@ -234,7 +234,7 @@ def learn(params: LearnParams, out: Path, *, force: bool = False) -> dict[str, A
     metrics["wall_seconds"] = round(wall, 3)
     metrics["method"] = params.method if params.method != "icl-beta-delta" else metrics["method"]
     if env_kwargs:
-        from pipeline.constraints.driving import driving_metrics
+        from iclpipe.constraints.driving import driving_metrics
 
         # The run's own threshold (beta(1-delta) and IPCL runs differ from the env's beta).
         beta_used = metrics.get("learning_beta", metrics.get("beta"))
@@ -250,14 +250,14 @@ def learn(params: LearnParams, out: Path, *, force: bool = False) -> dict[str, A
         )
         _write_json(tmp / "metrics.json", metrics)
         _write_json(tmp / "history.json", result.history)
-        from pipeline.constraints.network import save_constraint
+        from iclpipe.constraints.network import save_constraint
 
         save_constraint(result.constraint, tmp / "constraint.safetensors")
         save_policy(tmp / "policy.safetensors", result.policy, {"env": env_id})
-        from pipeline.constraints.run_figures import write_figures
+        from iclpipe.constraints.run_figures import write_figures
 
         if env_kwargs:
-            from pipeline.constraints.driving import write_driving_figures
+            from iclpipe.constraints.driving import write_driving_figures
 
             figures = write_driving_figures(tmp / "figures", result, spec, steps,
                                             run_params, dict(env_kwargs), metrics)

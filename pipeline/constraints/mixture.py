@@ -21,8 +21,8 @@ from typing import Generic, Literal, TypeVar
 import numpy as np
 import torch
 
-from pipeline.constraints.flow import FlowDensity
-from pipeline.constraints.trajectories import PaddedTrajectories
+from iclpipe.constraints.flow import FlowDensity
+from iclpipe.constraints.trajectories import PaddedTrajectories
 
 Weighting = Literal["flow", "uniform", "none"]
 WEIGHTINGS: tuple[str, ...] = ("flow", "uniform", "none")

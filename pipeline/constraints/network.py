@@ -20,7 +20,7 @@ import torch
 from safetensors.torch import load_file, save_file
 from torch import nn
 
-from pipeline.errors import IclpipeError
+from iclpipe.errors import IclpipeError
 
 FORMAT = "iclpipe.constraint"
 FORMAT_VERSION = 1

@@ -13,8 +13,8 @@ import numpy as np
 import polars as pl
 import torch
 
-from pipeline.metrics.grid import family_grid
-from pipeline.report import learning as figs
+from iclpipe.metrics.grid import family_grid
+from iclpipe.report import learning as figs
 
 
 def _edges(values: np.ndarray) -> np.ndarray:
@@ -34,8 +34,8 @@ def agent_points(
 ) -> list[np.ndarray]:
     """Constraint inputs of fresh episodes of the final policy, one array per trajectory
     (`env_kwargs`: what the env is made with, e.g. the driving envs' store)."""
-    from pipeline.envs.registry import make_batched
-    from pipeline.rl.buffers import collect_episodes
+    from iclpipe.envs.registry import make_batched
+    from iclpipe.rl.buffers import collect_episodes
 
     venv = make_batched(
         spec.id, episodes, seed=seed, autoreset_mode="Disabled", **(env_kwargs or {})

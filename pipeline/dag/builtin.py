@@ -16,8 +16,8 @@ from typing import Any
 
 import numpy as np
 
-from pipeline.errors import IclpipeError
-from pipeline.store.atomic import atomic_dir
+from iclpipe.errors import IclpipeError
+from iclpipe.store.atomic import atomic_dir
 
 
 def _write(folder: Path, name: str, obj: Any) -> None:

@@ -20,11 +20,11 @@ from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Any
 
-from pipeline.dag import params as P
-from pipeline.dag.spec import SCHEMA_VERSION, Step
-from pipeline.dag.stages import resolve
-from pipeline.errors import IclpipeError
-from pipeline.provenance import sha256_file, sha256_tree
+from iclpipe.dag import params as P
+from iclpipe.dag.spec import SCHEMA_VERSION, Step
+from iclpipe.dag.stages import resolve
+from iclpipe.errors import IclpipeError
+from iclpipe.provenance import sha256_file, sha256_tree
 
 CACHE_FORMAT = 1
 LINEAGE = "lineage.json"

@@ -1,6 +1,6 @@
 """Where steps run: in this process, in a local process pool, or as Ray tasks.
 
-Every executor runs the same function (`pipeline.dag.task.execute`) on the same plain-data
+Every executor runs the same function (`iclpipe.dag.task.execute`) on the same plain-data
 task, so a pipeline gives the same outputs whichever runs it. Each returns a
 `concurrent.futures.Future` of an `Outcome`; the runner waits on those and decides what runs
 next, so scheduling (and caching) never depends on the executor.
@@ -13,8 +13,8 @@ import os
 from concurrent.futures import Future, ProcessPoolExecutor
 from typing import Any, Protocol
 
-from pipeline.dag.task import Outcome, StepTask, execute
-from pipeline.errors import IclpipeError
+from iclpipe.dag.task import Outcome, StepTask, execute
+from iclpipe.errors import IclpipeError
 
 EXECUTORS = ("local", "ray")
 

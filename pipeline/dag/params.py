@@ -14,7 +14,7 @@ import typing
 from pathlib import PurePath
 from typing import Any
 
-from pipeline.errors import IclpipeError
+from iclpipe.errors import IclpipeError
 
 
 class Mismatch(Exception):

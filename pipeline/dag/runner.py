@@ -17,20 +17,20 @@ from concurrent.futures import FIRST_COMPLETED, Future, wait
 from dataclasses import asdict, dataclass, field
 from typing import Any, Literal
 
-from pipeline.dag import params as P
-from pipeline.dag.cache import (
+from iclpipe.dag import params as P
+from iclpipe.dag.cache import (
     KeyParts,
     is_finished,
     key_parts,
     read_lineage,
     stale_reasons,
 )
-from pipeline.dag.executors import make_executor
-from pipeline.dag.spec import Pipeline, Step, dir_name
-from pipeline.dag.stages import REGISTRY
-from pipeline.dag.task import Outcome, StepTask
-from pipeline.errors import IclpipeError
-from pipeline.provenance import host_info, utc_now
+from iclpipe.dag.executors import make_executor
+from iclpipe.dag.spec import Pipeline, Step, dir_name
+from iclpipe.dag.stages import REGISTRY
+from iclpipe.dag.task import Outcome, StepTask
+from iclpipe.errors import IclpipeError
+from iclpipe.provenance import host_info, utc_now
 
 State = Literal["cached", "stale", "missing"]
 

@@ -17,10 +17,10 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-import schemas
-from pipeline.dag import params as P
-from pipeline.dag.stages import Stage, resolve
-from pipeline.errors import IclpipeError
+from iclpipe import schemas
+from iclpipe.dag import params as P
+from iclpipe.dag.stages import Stage, resolve
+from iclpipe.errors import IclpipeError
 
 SCHEMA_FILE = "pipeline.v1.json"
 SCHEMA_VERSION = 1

@@ -5,9 +5,11 @@ uses them, so an optional stage whose dependencies are missing breaks only the p
 name it. A pipeline file can name registered stages only, never a Python path: that is what
 keeps a pipeline file from running arbitrary code.
 
-The code version of a stage is the sha256 of its module's source plus the sources of every
-`pipeline.*` module it imports, transitively (found with `ast`, without importing them), so
-editing a helper module invalidates the cache of the stages built on it.
+The code version of a stage is the sha256 of its module's code plus the code of every
+`iclpipe.*` module it imports, transitively (found with `ast`, without importing them), so
+editing a helper module invalidates the cache of the stages built on it. Code means the parsed
+syntax tree with docstrings removed, re-dumped: editing prose (a docstring or a comment) keeps
+every cached step.
 """
 
 from __future__ import annotations
@@ -26,8 +28,8 @@ from functools import cache
 from pathlib import Path
 from typing import Any
 
-import pipeline
-from pipeline.errors import IclpipeError
+import iclpipe
+from iclpipe.errors import IclpipeError
 
 StageFn = Callable[..., Any]
 
@@ -53,47 +55,47 @@ class StageEntry:
 # The stages other parts of iclpipe provide. Import paths are resolved lazily (see module doc).
 REGISTRY: dict[str, StageEntry] = {
     "aggregate": StageEntry(
-        "pipeline.dag.aggregate:aggregate", summary="mean ± std table over a matrix of runs"
+        "iclpipe.dag.aggregate:aggregate", summary="mean ± std table over a matrix of runs"
     ),
     "synth-highd": StageEntry(
-        "pipeline.ingest.synthetic_highd:synth_highd", summary="synthetic highD-format recordings"
+        "iclpipe.ingest.synthetic_highd:synth_highd", summary="synthetic highD-format recordings"
     ),
     "synth-exid": StageEntry(
-        "pipeline.ingest.synthetic_exid:synth_exid", summary="synthetic exiD-format recordings"
+        "iclpipe.ingest.synthetic_exid:synth_exid", summary="synthetic exiD-format recordings"
     ),
     "ingest-highd": StageEntry(
-        "pipeline.ingest.highd:ingest_highd", summary="highD recordings -> trajectory store"
+        "iclpipe.ingest.highd:ingest_highd", summary="highD recordings -> trajectory store"
     ),
     "ingest-exid": StageEntry(
-        "pipeline.ingest.exid:ingest_exid", summary="exiD recordings -> trajectory store"
+        "iclpipe.ingest.exid:ingest_exid", summary="exiD recordings -> trajectory store"
     ),
     "ingest-mcap": StageEntry(
-        "pipeline.ingest.mcap_ingest:ingest_mcap", summary="MCAP robot log -> trajectory store"
+        "iclpipe.ingest.mcap_ingest:ingest_mcap", summary="MCAP robot log -> trajectory store"
     ),
     "export-mcap": StageEntry(
-        "pipeline.ingest.mcap_export:export_mcap", summary="trajectory store -> MCAP file"
+        "iclpipe.ingest.mcap_export:export_mcap", summary="trajectory store -> MCAP file"
     ),
     "ingest-rollouts": StageEntry(
-        "pipeline.ingest.rollouts:ingest_rollouts", summary="policy rollouts -> trajectory store"
+        "iclpipe.ingest.rollouts:ingest_rollouts", summary="policy rollouts -> trajectory store"
     ),
     "select-features": StageEntry(
-        "pipeline.features.selection:select_features", summary="rank constraint features"
+        "iclpipe.features.selection:select_features", summary="rank constraint features"
     ),
     "learn": StageEntry(
-        "pipeline.constraints.learn_stage:learn", summary="learn a constraint -> run directory"
+        "iclpipe.constraints.learn_stage:learn", summary="learn a constraint -> run directory"
     ),
     "report": StageEntry(
-        "pipeline.report.summary:report", summary="Markdown summary and figure list over step outputs"
+        "iclpipe.report.summary:report", summary="Markdown summary and figure list over step outputs"
     ),
     # Small stages for tests and examples of the runner itself.
     "builtin.write-json": StageEntry(
-        "pipeline.dag.builtin:write_json", summary="write a value (and metrics.json) from params"
+        "iclpipe.dag.builtin:write_json", summary="write a value (and metrics.json) from params"
     ),
     "builtin.sum": StageEntry(
-        "pipeline.dag.builtin:sum_values", summary="sum the values of other steps' outputs"
+        "iclpipe.dag.builtin:sum_values", summary="sum the values of other steps' outputs"
     ),
     "builtin.sleep": StageEntry(
-        "pipeline.dag.builtin:sleep", summary="sleep, then write a marker (for kill/lock tests)"
+        "iclpipe.dag.builtin:sleep", summary="sleep, then write a marker (for kill/lock tests)"
     ),
 }
 
@@ -207,13 +209,13 @@ def _params_type(name: str, fn: StageFn) -> type:
 
 # --- code versions ------------------------------------------------------------------------
 
-_PKG_ROOT = Path(pipeline.__file__).resolve().parent
+_PKG_ROOT = Path(iclpipe.__file__).resolve().parent
 
 
 def _module_file(module: str) -> Path | None:
-    """Source file of a `pipeline.*` module or package, found without importing it."""
+    """Source file of a `iclpipe.*` module or package, found without importing it."""
     parts = module.split(".")
-    if parts[0] != "pipeline":
+    if parts[0] != "iclpipe":
         return None
     base = _PKG_ROOT.joinpath(*parts[1:])
     for candidate in (base.with_suffix(".py"), base / "__init__.py"):
@@ -223,7 +225,7 @@ def _module_file(module: str) -> Path | None:
 
 
 def _imports(module: str, source: str, is_package: bool) -> set[str]:
-    """`pipeline.*` modules that `source` imports, including `from pkg import submodule`."""
+    """`iclpipe.*` modules that `source` imports, including `from pkg import submodule`."""
     found: set[str] = set()
     package = module if is_package else module.rpartition(".")[0]
     for node in ast.walk(ast.parse(source)):
@@ -237,13 +239,13 @@ def _imports(module: str, source: str, is_package: bool) -> set[str]:
             else:
                 base = node.module or ""
             found.add(base)
-            # `from pipeline.store import writer` imports a submodule, not only a name.
+            # `from iclpipe.store import writer` imports a submodule, not only a name.
             found.update(f"{base}.{a.name}" for a in node.names)
-    return {m for m in found if m.split(".")[0] == "pipeline" and _module_file(m) is not None}
+    return {m for m in found if m.split(".")[0] == "iclpipe" and _module_file(m) is not None}
 
 
 def module_sources(module: str) -> dict[str, bytes]:
-    """Source bytes of `module` and of every `pipeline.*` module it imports, transitively."""
+    """Source bytes of `module` and of every `iclpipe.*` module it imports, transitively."""
     seen: dict[str, bytes] = {}
     todo = [module]
     while todo:
@@ -264,10 +266,36 @@ def module_sources(module: str) -> dict[str, bytes]:
     return seen
 
 
+def code_text(source: str) -> bytes:
+    """The code of a module without its prose: the dumped AST, bare string statements removed.
+
+    Comments never reach the AST. A bare string statement does nothing when run: it is a
+    docstring (of a module, class or function) or an attribute docstring, so only edits that
+    change behaviour change the dump.
+    """
+    tree = ast.parse(source)
+    for node in ast.walk(tree):
+        for field in ("body", "orelse", "finalbody"):
+            stmts = getattr(node, field, None)
+            if not isinstance(stmts, list) or not stmts:
+                continue
+            kept = [
+                st
+                for st in stmts
+                if not (
+                    isinstance(st, ast.Expr)
+                    and isinstance(st.value, ast.Constant)
+                    and isinstance(st.value.value, str)
+                )
+            ]
+            setattr(node, field, kept or [ast.Pass()])
+    return ast.dump(tree, annotate_fields=False, include_attributes=False).encode()
+
+
 @cache
 def module_code_version(module: str) -> str:
-    """sha256 over the sources of `module` and its transitive `pipeline.*` imports."""
+    """sha256 over the code (prose removed) of `module` and its transitive `iclpipe.*` imports."""
     h = hashlib.sha256()
     for name, data in sorted(module_sources(module).items()):
-        h.update(name.encode() + b"\0" + hashlib.sha256(data).digest())
+        h.update(name.encode() + b"\0" + hashlib.sha256(code_text(data.decode("utf-8"))).digest())
     return h.hexdigest()[:16]

@@ -17,12 +17,12 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from pipeline.dag import params as P
-from pipeline.dag.cache import LINEAGE, LINEAGE_FORMAT, summarize_result
-from pipeline.dag.stages import StageEntry, load_entry
-from pipeline.errors import IclpipeError
-from pipeline.provenance import code_version, host_info, utc_now
-from pipeline.store.atomic import (
+from iclpipe.dag import params as P
+from iclpipe.dag.cache import LINEAGE, LINEAGE_FORMAT, summarize_result
+from iclpipe.dag.stages import StageEntry, load_entry
+from iclpipe.errors import IclpipeError
+from iclpipe.provenance import code_version, host_info, utc_now
+from iclpipe.store.atomic import (
     fsync_dir,
     publish_dir,
     remove_stale,

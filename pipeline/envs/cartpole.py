@@ -29,7 +29,7 @@ import gymnasium as gym
 import numpy as np
 from gymnasium.vector import AutoresetMode, VectorEnv
 
-from pipeline.envs.vector import lane_seeds
+from iclpipe.envs.vector import lane_seeds
 
 GRAVITY = 9.8
 MASSCART = 1.0

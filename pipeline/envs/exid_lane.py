@@ -35,8 +35,8 @@ import numpy as np
 import polars as pl
 from gymnasium.vector import AutoresetMode
 
-from pipeline.envs.highway import GAP_ABSENT
-from pipeline.envs.store_replay import (
+from iclpipe.envs.highway import GAP_ABSENT
+from iclpipe.envs.store_replay import (
     BatchedReplayEnv,
     ScalarReplayEnv,
     cached,
@@ -44,10 +44,10 @@ from pipeline.envs.store_replay import (
     select_episodes,
     store_dt,
 )
-from pipeline.errors import IclpipeError
+from iclpipe.errors import IclpipeError
 
 if TYPE_CHECKING:
-    from pipeline.envs.registry import EnvSpec
+    from iclpipe.envs.registry import EnvSpec
 
 ENV_ID = "iclpipe/ExiDLaneChange-v0"
 LATERAL_RANGE = (-3.0, 3.0)
@@ -346,7 +346,7 @@ _ABSENT = {"lead_gap": "has_lead", "rear_gap": "has_rear"}
 
 def exid_spec(store: str | None = None) -> EnvSpec:
     """The EnvSpec; with a store path, checked against the store and with the store's dt."""
-    from pipeline.envs.registry import EnvSpec, FeatureInfo
+    from iclpipe.envs.registry import EnvSpec, FeatureInfo
 
     dt = DEFAULT_DT
     if store is not None:

@@ -29,7 +29,7 @@ import gymnasium as gym
 import numpy as np
 from gymnasium.vector import AutoresetMode, VectorEnv
 
-from pipeline.envs.vector import lane_seeds
+from iclpipe.envs.vector import lane_seeds
 
 SIZE = 7
 NUM_ACTIONS = 8
@@ -93,7 +93,7 @@ class GridworldConfig:
             mask[r, c] = True
         return mask
 
-    # --- exact tabular model (for pipeline.rl.lp) -------------------------------------------
+    # --- exact tabular model (for iclpipe.rl.lp) -------------------------------------------
     # States 0..48 are cells (index row * 7 + col); state 49 is the absorbing 'episode over'
     # state entered by the goal step. Rewards and costs are per (state, action).
 

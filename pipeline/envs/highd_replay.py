@@ -51,8 +51,8 @@ import numpy as np
 import polars as pl
 from gymnasium.vector import AutoresetMode
 
-from pipeline.envs.highway import GAP_ABSENT, THW_ABSENT
-from pipeline.envs.store_replay import (
+from iclpipe.envs.highway import GAP_ABSENT, THW_ABSENT
+from iclpipe.envs.store_replay import (
     BatchedReplayEnv,
     ScalarReplayEnv,
     cached,
@@ -60,10 +60,10 @@ from pipeline.envs.store_replay import (
     select_episodes,
     store_dt,
 )
-from pipeline.errors import IclpipeError
+from iclpipe.errors import IclpipeError
 
 if TYPE_CHECKING:
-    from pipeline.envs.registry import EnvSpec
+    from iclpipe.envs.registry import EnvSpec
 
 ENV_ID = "iclpipe/HighDCarFollowing-v0"
 ACCEL_RANGE = (-5.0, 5.0)
@@ -576,7 +576,7 @@ _ABSENT = {"gap_front", "front_speed", "relative_speed", "time_headway", "time_t
 
 def highd_spec(store: str | None = None) -> EnvSpec:
     """The EnvSpec; with a store path, checked against the store and with the store's dt."""
-    from pipeline.envs.registry import EnvSpec, FeatureInfo
+    from iclpipe.envs.registry import EnvSpec, FeatureInfo
 
     dt = DEFAULT_DT
     if store is not None:

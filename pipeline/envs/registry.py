@@ -27,11 +27,11 @@ import gymnasium as gym
 import numpy as np
 from gymnasium.vector import AutoresetMode
 
-from pipeline.envs import cartpole, gridworld, highway, mujoco
-from pipeline.envs.exid_lane import exid_spec, make_exid, make_exid_batched
-from pipeline.envs.highd_replay import highd_spec, make_highd, make_highd_batched
-from pipeline.envs.vector import DefaultSeed, sync_vector
-from pipeline.errors import IclpipeError
+from iclpipe.envs import cartpole, gridworld, highway, mujoco
+from iclpipe.envs.exid_lane import exid_spec, make_exid, make_exid_batched
+from iclpipe.envs.highd_replay import highd_spec, make_highd, make_highd_batched
+from iclpipe.envs.vector import DefaultSeed, sync_vector
+from iclpipe.errors import IclpipeError
 
 # "highd" and "exid" are the data-driven replay envs (pipeline/envs/highd_replay.py, exid_lane.py).
 Family = Literal["gridworld", "cartpole", "mujoco", "highway", "highd", "exid"]

@@ -9,7 +9,7 @@
 - `ReplayCore`: what an env core provides: per-lane state arrays, `start`, `observe`, `advance`.
 - `ScalarReplayEnv` / `BatchedReplayEnv`: the Gymnasium Env and VectorEnv around a core. The
   scalar env is the core with one lane, so a batched lane and a scalar env given the same seed
-  run the same arithmetic and agree exactly. Seeds follow `pipeline.envs.vector`: lane i of a
+  run the same arithmetic and agree exactly. Seeds follow `iclpipe.envs.vector`: lane i of a
   batched env seeded s draws like the scalar env reset with seed s + i.
 
 Reset picks an ego uniformly among the core's usable episodes with the env's generator, or the
@@ -28,9 +28,9 @@ import numpy as np
 import polars as pl
 from gymnasium.vector import AutoresetMode, VectorEnv
 
-from pipeline.envs.vector import lane_seeds
-from pipeline.errors import IclpipeError
-from pipeline.store import Store
+from iclpipe.envs.vector import lane_seeds
+from iclpipe.errors import IclpipeError
+from iclpipe.store import Store
 
 _KIND_NAMES = {"highd": "highD", "exid": "exiD"}
 _KIND_ENVS = {"highd": "iclpipe/HighDCarFollowing-v0", "exid": "iclpipe/ExiDLaneChange-v0"}

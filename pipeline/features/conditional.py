@@ -20,8 +20,8 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from pipeline.errors import IclpipeError
-from pipeline.features.ks import KsResult, ks_2samp_many
+from iclpipe.errors import IclpipeError
+from iclpipe.features.ks import KsResult, ks_2samp_many
 
 CONTINUOUS_BINS = 5
 

@@ -3,7 +3,7 @@
 After each pick, the thesis code ran ICL with the already selected features as the
 constraint's only inputs, trained on the expert store's trajectories, and rolled out the final
 constrained agent to get the next round's nominal data. `icl_nominal_rollouts` does that with
-`pipeline.constraints.icl.learn_icl` and returns the rollouts as a steps frame holding every
+`iclpipe.constraints.icl.learn_icl` and returns the rollouts as a steps frame holding every
 state and action feature of the env (the same columns `iclpipe ingest rollouts` writes: state
 features from the observation, action features from the action, null where a feature is absent
 by its flag), so every ranked feature can be compared with the expert again.
@@ -21,7 +21,7 @@ otherwise it is ICL's default for the env.
 On the driving envs (HighDCarFollowing, ExiDLaneChange) the env is built from a highD/exiD
 store, `env_store` (default: the store the expert's rollouts were driven in, from the expert
 store's provenance). The expert store holds the recorded drivers' replays
-(`pipeline.constraints.driving_data`), read with absent values filled as the env fills them;
+(`iclpipe.constraints.driving_data`), read with absent values filled as the env fills them;
 each round's agent drives the same egos as the nominal store's agent, and its rows are written
 as that store writes them (absent values null).
 """
@@ -33,13 +33,13 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 import polars as pl
 
-from pipeline.errors import IclpipeError
+from iclpipe.errors import IclpipeError
 
 if TYPE_CHECKING:
-    from pipeline.constraints.icl import IclResult
-    from pipeline.envs.registry import EnvSpec
-    from pipeline.features.selection import FeatureSelectionParams
-    from pipeline.rl.buffers import EpisodeBatch
+    from iclpipe.constraints.icl import IclResult
+    from iclpipe.envs.registry import EnvSpec
+    from iclpipe.features.selection import FeatureSelectionParams
+    from iclpipe.rl.buffers import EpisodeBatch
 
 
 def rollout_frame(spec: EnvSpec, batch: EpisodeBatch) -> pl.DataFrame:
@@ -90,7 +90,7 @@ def _round_settings(params: FeatureSelectionParams) -> dict[str, Any]:
 
 def env_store(params: FeatureSelectionParams) -> str:
     """The highD/exiD store a driving env is built from for the rounds (see above)."""
-    from pipeline.store import Store
+    from iclpipe.store import Store
 
     if params.env_store:
         return str(params.env_store)
@@ -107,7 +107,7 @@ def env_store(params: FeatureSelectionParams) -> str:
 def _train_round(params: FeatureSelectionParams, spec: EnvSpec, selected: tuple[str, ...],
                  round_seed: int, steps: pl.DataFrame, **extra: Any) -> IclResult:
     """ICL of one round: the selected features as inputs, the round's effort and seed."""
-    from pipeline.constraints.icl import IclParams, learn_icl
+    from iclpipe.constraints.icl import IclParams, learn_icl
 
     return learn_icl(
         IclParams(
@@ -128,9 +128,9 @@ def _driving_round(params: FeatureSelectionParams, spec: EnvSpec, selected: tupl
                    round_seed: int) -> pl.DataFrame:
     import torch
 
-    from pipeline.constraints.driving import filled_steps
-    from pipeline.constraints.driving_data import policy_rollouts, rollout_egos
-    from pipeline.store import Store
+    from iclpipe.constraints.driving import filled_steps
+    from iclpipe.constraints.driving_data import policy_rollouts, rollout_egos
+    from iclpipe.store import Store
 
     source = env_store(params)
     steps = filled_steps(spec, Store(params.expert), selected)
@@ -149,10 +149,10 @@ def icl_nominal_rollouts(params: FeatureSelectionParams, selected: tuple[str, ..
     """ICL on `selected` as the constraint's inputs, then rollouts of its final policy."""
     import torch
 
-    from pipeline.constraints.driving import is_driving
-    from pipeline.envs.registry import get_spec, make_batched, resolve_env_id
-    from pipeline.rl.buffers import collect_episodes
-    from pipeline.store import Store
+    from iclpipe.constraints.driving import is_driving
+    from iclpipe.envs.registry import get_spec, make_batched, resolve_env_id
+    from iclpipe.rl.buffers import collect_episodes
+    from iclpipe.store import Store
 
     if not params.env:
         raise IclpipeError("the ICL rounds need the environment to train in", "pass --env ENV")

@@ -42,7 +42,7 @@ import numpy as np
 from numpy.typing import NDArray
 from scipy import stats
 
-from pipeline.features.kolmogorov import kstwo_sf
+from iclpipe.features.kolmogorov import kstwo_sf
 
 MAX_EXACT_N = 10_000
 """scipy's 'auto' method computes the exact p-value when max(n_x, n_y) <= this."""

@@ -3,7 +3,7 @@
 Expert rows are labelled 0 and nominal rows 1 (thesis 6.4.2, one example per state-action
 pair). `ks2st` ranks features by the two-sample KS p-value of their expert vs nominal values
 (ascending, ties by statistic descending) and selects the prefix whose p-values are <= alpha;
-with ICL it follows Algorithm 7 (`pipeline.features.conditional`). The MI baselines rank by
+with ICL it follows Algorithm 7 (`iclpipe.features.conditional`). The MI baselines rank by
 their criterion on discretized features and select the prefix with a positive criterion value
 (the stopping rule of scikit-feature). `max_features` caps the selection in every case; the
 ranking always lists every feature (with ICL: every round run).
@@ -23,13 +23,13 @@ from typing import Any, Protocol
 import numpy as np
 import polars as pl
 
-from pipeline.errors import IclpipeError
-from pipeline.features.conditional import Column, NominalSampler, Pick, Table, rank_with_resampling
-from pipeline.features.information import METHODS as MI_METHODS
-from pipeline.features.information import SymbolData, discretize, rank_mi
-from pipeline.features.ks import default_workers, ks_2samp_many, rejection_threshold
-from pipeline.store import Store
-from pipeline.store.atomic import atomic_dir
+from iclpipe.errors import IclpipeError
+from iclpipe.features.conditional import Column, NominalSampler, Pick, Table, rank_with_resampling
+from iclpipe.features.information import METHODS as MI_METHODS
+from iclpipe.features.information import SymbolData, discretize, rank_mi
+from iclpipe.features.ks import default_workers, ks_2samp_many, rejection_threshold
+from iclpipe.store import Store
+from iclpipe.store.atomic import atomic_dir
 
 METHODS: tuple[str, ...] = ("ks2st", *MI_METHODS)
 DEPENDENCE_NOTE = (
@@ -137,7 +137,7 @@ _icl_trainer: IclTrainer | None = None
 
 def register_icl_trainer(trainer: IclTrainer | None) -> None:
     """Install a trainer that `with_icl` uses for new nominal data instead of the default
-    (`pipeline.features.icl_rounds.icl_nominal_rollouts`: ICL, then rollouts of its agent);
+    (`iclpipe.features.icl_rounds.icl_nominal_rollouts`: ICL, then rollouts of its agent);
     None restores the default."""
     global _icl_trainer
     _icl_trainer = trainer
@@ -145,7 +145,7 @@ def register_icl_trainer(trainer: IclTrainer | None) -> None:
 
 def _icl() -> IclTrainer:
     if _icl_trainer is None:
-        from pipeline.features.icl_rounds import icl_nominal_rollouts
+        from iclpipe.features.icl_rounds import icl_nominal_rollouts
 
         return icl_nominal_rollouts
     return _icl_trainer
@@ -292,7 +292,7 @@ def _discrete(expert: Store, features: list[str]) -> dict[str, bool]:
 
 def _check_env_features(env: str, features: list[str]) -> None:
     """ICL's rollouts must hold every ranked feature: fail before any training if they cannot."""
-    from pipeline.envs.registry import get_spec, resolve_env_id
+    from iclpipe.envs.registry import get_spec, resolve_env_id
 
     spec = get_spec(resolve_env_id(env))
     missing = [f for f in features if f not in spec.feature_names]
@@ -312,7 +312,7 @@ def rank_features(params: FeatureSelectionParams, *, sampler: NominalSampler | N
     """
     default_icl = params.with_icl and sampler is None and _icl_trainer is None and bool(params.env)
     if default_icl:
-        from pipeline.envs.registry import resolve_env_id
+        from iclpipe.envs.registry import resolve_env_id
 
         resolve_env_id(str(params.env))  # an unknown env fails before any data is read
     expert_store, nominal_store = Store(params.expert), Store(params.nominal)
@@ -376,7 +376,7 @@ def select_features(params: FeatureSelectionParams, out: Path | None = None, *, 
     """
     result, expert, nominal = rank_features(params, sampler=sampler)
     if out is not None:
-        from pipeline.report.ecdf import plot_ecdfs
+        from iclpipe.report.ecdf import plot_ecdfs
 
         top = [e["feature"] for e in result["ranking"][:TOP_FIGURE]]
         with atomic_dir(out, replace=force) as tmp:

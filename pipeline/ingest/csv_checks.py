@@ -24,7 +24,7 @@ from typing import Any, Literal
 
 import polars as pl
 
-from pipeline.errors import IclpipeError
+from iclpipe.errors import IclpipeError
 
 Kind = Literal["int", "float", "str"]
 _TAIL_BYTES = 1 << 16

@@ -25,19 +25,19 @@ from typing import Any
 import numpy as np
 import polars as pl
 
-from pipeline.errors import IclpipeError
-from pipeline.ingest.csv_checks import Column, columns, error_at, float_lists, read_csv_strict
-from pipeline.ingest.highd import Converted, check_tracks, ingest_recordings
-from pipeline.ingest.lanelet2 import LaneletMap, project, read_lanelet_map, utm_zone
-from pipeline.ingest.recordings import RecordingFiles, discover
-from pipeline.ingest.synthetic_exid import (
+from iclpipe.errors import IclpipeError
+from iclpipe.ingest.csv_checks import Column, columns, error_at, float_lists, read_csv_strict
+from iclpipe.ingest.highd import Converted, check_tracks, ingest_recordings
+from iclpipe.ingest.lanelet2 import LaneletMap, project, read_lanelet_map, utm_zone
+from iclpipe.ingest.recordings import RecordingFiles, discover
+from iclpipe.ingest.synthetic_exid import (
     MULTI_COLUMNS,
     RECORDING_META_COLUMNS,
     TRACKS_COLUMNS,
     TRACKS_META_COLUMNS,
 )
-from pipeline.provenance import file_records
-from pipeline.store import EpisodeColumn, Feature, StoreInfo, write_store
+from iclpipe.provenance import file_records
+from iclpipe.store import EpisodeColumn, Feature, StoreInfo, write_store
 
 _INT_TRACK_COLS = ["recordingId", "trackId", "frame", "trackLifetime", "laneChange", "leadId", "rearId", "leftLeadId", "leftRearId", "rightLeadId", "rightRearId", "odrRoadId", "odrSectionNo", "odrLaneId"]
 _kinds: dict[str, Any] = dict.fromkeys(_INT_TRACK_COLS, "int")

@@ -13,7 +13,7 @@ Transforms (each is checked row by row against the CSV in tests/ingest/test_high
   numFrames - 1 steps, its last step is `truncated` (the vehicle left the recorded section).
 
 With `--jobs 1` each recording's tracks.csv streams through in chunks of whole tracks
-(`pipeline.ingest.highd_tracks`) in three overlapping stages (`_stream_recordings`): reading,
+(`iclpipe.ingest.highd_tracks`) in three overlapping stages (`_stream_recordings`): reading,
 parsing and checking; converting into batches of about BATCH_ROWS steps; writing the store. The
 provenance hash of tracks.csv runs on a thread of its own. This needs tracks.csv grouped by track
 in increasing id order, as the official files are; a file that is not is reported (line and
@@ -31,15 +31,15 @@ from typing import Any
 import numpy as np
 import polars as pl
 
-from pipeline.errors import IclpipeError
-from pipeline.ingest.csv_checks import (
+from iclpipe.errors import IclpipeError
+from iclpipe.ingest.csv_checks import (
     CsvChunks,
     columns,
     error_at,
     float_lists,
     read_csv_strict,
 )
-from pipeline.ingest.highd_tracks import (
+from iclpipe.ingest.highd_tracks import (
     Runs,
     TrackChecker,
     TrackTable,
@@ -49,7 +49,7 @@ from pipeline.ingest.highd_tracks import (
     track_table,
     whole_tracks,
 )
-from pipeline.ingest.recordings import (
+from iclpipe.ingest.recordings import (
     BackgroundHash,
     Failed,
     RecordingFiles,
@@ -58,13 +58,13 @@ from pipeline.ingest.recordings import (
     prefetch,
     skipped_entry,
 )
-from pipeline.ingest.synthetic_highd import (
+from iclpipe.ingest.synthetic_highd import (
     RECORDING_META_COLUMNS,
     TRACKS_COLUMNS,
     TRACKS_META_COLUMNS,
 )
-from pipeline.provenance import file_records
-from pipeline.store import EpisodeColumn, Feature, StoreBatch, StoreInfo, write_store
+from iclpipe.provenance import file_records
+from iclpipe.store import EpisodeColumn, Feature, StoreBatch, StoreInfo, write_store
 
 _INT_TRACK_COLS = [
     "frame",
@@ -327,7 +327,7 @@ def check_tracks(
 ) -> pl.DataFrame:
     """Consistency of a whole tracks frame with tracksMeta; returns tracks grouped by id (file order kept).
 
-    Used by exiD (highD streams its tracks through `pipeline.ingest.highd_tracks`): ids present
+    Used by exiD (highD streams its tracks through `iclpipe.ingest.highd_tracks`): ids present
     in the meta, frames consecutive within a track, each track's first frame and number of rows
     as the meta says.
     """

@@ -10,7 +10,7 @@ chunk (plus one track), not by the recording, and every check still names file, 
 - a track whose rows or first frame differ from numFrames/initialFrame (tracksMeta line),
   checked when the track is whole, and a tracksMeta track with no rows (checked at the end).
 
-The conversion itself (see `pipeline.ingest.highd` for the transforms) works on whole tracks, so
+The conversion itself (see `iclpipe.ingest.highd` for the transforms) works on whole tracks, so
 a chunk's result is exactly the rows the whole-file conversion would give for those tracks.
 """
 
@@ -23,9 +23,9 @@ from pathlib import Path
 import numpy as np
 import polars as pl
 
-from pipeline.errors import IclpipeError
-from pipeline.ingest.csv_checks import CsvChunks, error_at
-from pipeline.ingest.synthetic_highd import TRACKS_COLUMNS, TRACKS_META_COLUMNS
+from iclpipe.errors import IclpipeError
+from iclpipe.ingest.csv_checks import CsvChunks, error_at
+from iclpipe.ingest.synthetic_highd import TRACKS_COLUMNS, TRACKS_META_COLUMNS
 
 _SAME_RECORDING = "the tracks and tracksMeta files must come from the same recording"
 
@@ -287,7 +287,7 @@ _NULL = pl.Series("null", [None], dtype=pl.Float64)
 def convert_tracks(
     df: pl.DataFrame, runs: Runs, table: TrackTable, fps: float, n_up: int, n_low: int
 ) -> pl.DataFrame:
-    """Store steps of the whole tracks in `df` (see `pipeline.ingest.highd` for the transforms).
+    """Store steps of the whole tracks in `df` (see `iclpipe.ingest.highd` for the transforms).
 
     `df` holds at least the CONVERT_INPUTS columns of the tracks' rows, in file order.
 

@@ -20,7 +20,7 @@ from pathlib import Path
 
 import numpy as np
 
-from pipeline.errors import IclpipeError
+from iclpipe.errors import IclpipeError
 
 _A = 6378137.0
 _F = 1.0 / 298.257223563

@@ -24,10 +24,10 @@ from typing import Any
 import numpy as np
 import polars as pl
 
-from pipeline.errors import IclpipeError
-from pipeline.provenance import code_version, sha256_file
-from pipeline.store.atomic import temp_sibling
-from pipeline.store.schema import POLARS_TYPES, STANDARD_EPISODE_COLUMNS, StoreInfo
+from iclpipe.errors import IclpipeError
+from iclpipe.provenance import code_version, sha256_file
+from iclpipe.store.atomic import temp_sibling
+from iclpipe.store.schema import POLARS_TYPES, STANDARD_EPISODE_COLUMNS, StoreInfo
 
 EXPORT_METADATA = "iclpipe.export"
 EXPORT_FORMAT = "iclpipe.mcap-export/1"
@@ -203,7 +203,7 @@ def _write(params: McapExportParams, store: Any, stream: Any) -> tuple[int, int]
 
 def export_mcap(params: McapExportParams, out: Path, *, force: bool = False) -> dict[str, Any]:
     """Write the store `params.store` as the MCAP file `out` (atomically) and summarise it."""
-    from pipeline.store import Store
+    from iclpipe.store import Store
 
     target = Path(out).absolute()
     if target.is_dir():

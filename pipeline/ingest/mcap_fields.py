@@ -17,7 +17,7 @@ import math
 from collections.abc import Mapping, Sequence
 from typing import Any
 
-from pipeline.ingest.mcap_mapping import FieldPath
+from iclpipe.ingest.mcap_mapping import FieldPath
 
 FLOAT32_MAX = 3.4028234663852886e38
 INT_RANGES = {"int32": (-(2**31), 2**31 - 1), "int64": (-(2**63), 2**63 - 1)}

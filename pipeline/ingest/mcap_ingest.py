@@ -23,20 +23,20 @@ from typing import Any
 
 import polars as pl
 
-from pipeline.errors import IclpipeError
-from pipeline.ingest.mcap_export import EXPORT_METADATA, read_export_metadata
-from pipeline.ingest.mcap_fields import BadValue, FieldMiss, convert, describe, resolve, stamp_ns
-from pipeline.ingest.mcap_json import JsonDecoderFactory
-from pipeline.ingest.mcap_mapping import (
+from iclpipe.errors import IclpipeError
+from iclpipe.ingest.mcap_export import EXPORT_METADATA, read_export_metadata
+from iclpipe.ingest.mcap_fields import BadValue, FieldMiss, convert, describe, resolve, stamp_ns
+from iclpipe.ingest.mcap_json import JsonDecoderFactory
+from iclpipe.ingest.mcap_mapping import (
     TIME_UNITS,
     FieldPath,
     McapMapping,
     load_mapping,
     mapping_from_dict,
 )
-from pipeline.provenance import file_records
-from pipeline.store import EpisodeColumn, StoreBatch, StoreInfo, write_store
-from pipeline.store.schema import POLARS_TYPES
+from iclpipe.provenance import file_records
+from iclpipe.store import EpisodeColumn, StoreBatch, StoreInfo, write_store
+from iclpipe.store.schema import POLARS_TYPES
 
 MAGIC = b"\x89MCAP0\r\n"
 BATCH_ROWS = 100_000

@@ -18,8 +18,8 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from pipeline.errors import IclpipeError
-from pipeline.store.schema import POLARS_TYPES, ROLES, STANDARD_STEP_COLUMNS, Feature
+from iclpipe.errors import IclpipeError
+from iclpipe.store.schema import POLARS_TYPES, ROLES, STANDARD_STEP_COLUMNS, Feature
 
 TIME_SOURCES = ("log_time", "publish_time", "field")
 TIME_UNITS: dict[str, int] = {"s": 1_000_000_000, "ms": 1_000_000, "us": 1_000, "ns": 1}

@@ -21,7 +21,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, TypeVar
 
-from pipeline.errors import IclpipeError
+from iclpipe.errors import IclpipeError
 
 T = TypeVar("T")
 R = TypeVar("R")

@@ -9,7 +9,7 @@ How they are computed (`solver`): `ppo` trains PPO (constrained with the true co
 expert: PPO-penalty, PPO-Lagrangian on MuJoCo), the only choice on non-tabular envs. On tabular
 envs (gridworlds) `lp` solves the exact occupancy-measure LP (a deterministic shortest safe path:
 every demonstration from a start cell is the same walk) and `soft` the exact maximum-entropy
-optimum (`pipeline.rl.soft_vi`: a stochastic, Boltzmann-rational demonstrator like the thesis's
+optimum (`iclpipe.rl.soft_vi`: a stochastic, Boltzmann-rational demonstrator like the thesis's
 entropy-regularised PPO agents, whose spread the chapter 6 rankings need). `auto` is `lp` for
 the expert on tabular envs and `ppo` otherwise. As the thesis did (B.4), the collected set
   keeps its trajectories while their mean discounted true cost is within beta, replacing the
@@ -30,10 +30,10 @@ from typing import Any, cast
 import numpy as np
 import polars as pl
 
-from pipeline.errors import IclpipeError
-from pipeline.provenance import file_records
-from pipeline.rl.soft_vi import DEFAULT_STEP_PENALTY, DEFAULT_TEMPERATURE, SoftSettings
-from pipeline.store import Feature, StoreBatch, StoreInfo, write_store
+from iclpipe.errors import IclpipeError
+from iclpipe.provenance import file_records
+from iclpipe.rl.soft_vi import DEFAULT_STEP_PENALTY, DEFAULT_TEMPERATURE, SoftSettings
+from iclpipe.store import Feature, StoreBatch, StoreInfo, write_store
 
 POLICIES = ("random", "unconstrained", "expert")
 SOLVERS = ("auto", "lp", "soft", "ppo")
@@ -105,7 +105,7 @@ def _random_act(spec: Any, venv: Any, rng: np.random.Generator) -> Any:
 
 
 def _train(spec: Any, params: RolloutsParams, constrained: bool) -> tuple[Any, dict[str, Any]]:
-    from pipeline.rl.ppo import PPOParams, lagrangian_defaults, penalty_fast_defaults, train_ppo
+    from iclpipe.rl.ppo import PPOParams, lagrangian_defaults, penalty_fast_defaults, train_ppo
 
     epochs = params.rl_epochs or _EPOCHS[spec.family]
     beta = params.beta if params.beta is not None else spec.beta
@@ -175,7 +175,7 @@ def _lp_act(
     spec: Any, beta: float | None, rng: np.random.Generator
 ) -> tuple[Any, dict[str, Any]]:
     """The exact LP optimum (beta None: unconstrained), ties broken towards short, safe paths."""
-    from pipeline.rl.lp import (
+    from iclpipe.rl.lp import (
         COST_TIE_BREAK,
         STEP_TIE_BREAK,
         cmdp_for_env,
@@ -203,8 +203,8 @@ def _soft_act(
     spec: Any, params: RolloutsParams, beta: float | None, rng: np.random.Generator
 ) -> tuple[Any, dict[str, Any]]:
     """The maximum-entropy optimum (beta None: unconstrained) as a rollout policy."""
-    from pipeline.rl.lp import cmdp_for_env
-    from pipeline.rl.soft_vi import solve_soft
+    from iclpipe.rl.lp import cmdp_for_env
+    from iclpipe.rl.soft_vi import solve_soft
 
     t0 = time.perf_counter()
     cmdp = cmdp_for_env(spec.id)
@@ -225,10 +225,10 @@ def _driving(spec: Any, params: RolloutsParams, out: Path, force: bool) -> Store
     """Rollouts in an env built from a recorded store: the expert is the recording replayed.
 
     The driving envs replay other vehicles from a highD/exiD store, so they need that store;
-    `pipeline.constraints.driving_data` drives its egos (replay, random, or the unconstrained
+    `iclpipe.constraints.driving_data` drives its egos (replay, random, or the unconstrained
     PPO nominal of chapter 6) and writes the store with the env's features.
     """
-    from pipeline.constraints.driving_data import DrivingRolloutsParams, driving_rollouts
+    from iclpipe.constraints.driving_data import DrivingRolloutsParams, driving_rollouts
 
     if params.store is None:
         raise IclpipeError(
@@ -255,8 +255,8 @@ def _driving(spec: Any, params: RolloutsParams, out: Path, force: bool) -> Store
 
 
 def _collect(spec: Any, act: Any, count: int, seed: int) -> Any:
-    from pipeline.envs.registry import make_batched
-    from pipeline.rl.buffers import collect_episodes
+    from iclpipe.envs.registry import make_batched
+    from iclpipe.rl.buffers import collect_episodes
 
     venv = make_batched(spec.id, count, seed=seed, autoreset_mode="Disabled")
     try:
@@ -343,7 +343,7 @@ def ingest_rollouts(params: RolloutsParams, out: Path, *, force: bool = False) -
     """Roll out the chosen policy in the env and write the trajectories as a store."""
     import torch
 
-    from pipeline.envs.registry import get_spec, resolve_env_id
+    from iclpipe.envs.registry import get_spec, resolve_env_id
 
     if Path(out).exists() and not force:
         raise IclpipeError(
@@ -364,7 +364,7 @@ def ingest_rollouts(params: RolloutsParams, out: Path, *, force: bool = False) -
     beta = params.beta if params.beta is not None else spec.beta
     replacements = 0
     if params.policy == "random":
-        from pipeline.envs.registry import make_batched
+        from iclpipe.envs.registry import make_batched
 
         probe = make_batched(spec.id, 1, seed=params.seed, autoreset_mode="Disabled")
         act = _random_act(spec, probe, rng)
@@ -388,7 +388,7 @@ def ingest_rollouts(params: RolloutsParams, out: Path, *, force: bool = False) -
                 f"policy {params.policy!r} is not one of {', '.join(POLICIES)} and {weights} does not exist",
                 "pass random, unconstrained, expert, or the --out folder of a finished `iclpipe learn`",
             )
-        from pipeline.rl.policies import load_policy
+        from iclpipe.rl.policies import load_policy
 
         loaded, meta = load_policy(weights)
         if meta.get("env") not in (None, spec.id):

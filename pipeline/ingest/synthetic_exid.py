@@ -27,9 +27,9 @@ from typing import Any
 import numpy as np
 import polars as pl
 
-from pipeline.errors import IclpipeError
-from pipeline.ingest.lanelet2 import utm_forward, utm_inverse, utm_zone
-from pipeline.ingest.traffic import (
+from iclpipe.errors import IclpipeError
+from iclpipe.ingest.lanelet2 import utm_forward, utm_inverse, utm_zone
+from iclpipe.ingest.traffic import (
     TRUCK,
     Road,
     TrafficParams,
@@ -37,8 +37,8 @@ from pipeline.ingest.traffic import (
     lane_neighbours,
     simulate,
 )
-from pipeline.provenance import code_version
-from pipeline.store.atomic import atomic_dir
+from iclpipe.provenance import code_version
+from iclpipe.store.atomic import atomic_dir
 
 FRAME_RATE = 25
 TRACKS_COLUMNS = ["recordingId", "trackId", "frame", "trackLifetime", "xCenter", "yCenter", "heading", "width", "length", "xVelocity", "yVelocity", "xAcceleration", "yAcceleration", "lonVelocity", "latVelocity", "lonAcceleration", "latAcceleration", "traveledDistance", "latLaneCenterOffset", "laneWidth", "laneletId", "laneChange", "lonLaneletPos", "laneletLength", "leadDHW", "leadDV", "leadTHW", "leadTTC", "leadId", "rearId", "leftLeadId", "leftRearId", "leftAlongsideId", "rightLeadId", "rightRearId", "rightAlongsideId", "odrRoadId", "odrSectionNo", "odrLaneId"]

@@ -1,6 +1,6 @@
 """Synthetic highD recordings, byte-compatible with the official CSV format.
 
-Each recording is one run of the IDM/MOBIL model (`pipeline.ingest.traffic`) on two
+Each recording is one run of the IDM/MOBIL model (`iclpipe.ingest.traffic`) on two
 carriageways: direction 1 (upper lanes, driving towards -x) and direction 2 (lower lanes,
 towards +x). The files follow the official layout exactly (see
 shared/reference/driving-datasets.md): `NN_recordingMeta.csv`, `NN_tracksMeta.csv`,
@@ -24,8 +24,8 @@ from typing import Any
 import numpy as np
 import polars as pl
 
-from pipeline.errors import IclpipeError
-from pipeline.ingest.traffic import (
+from iclpipe.errors import IclpipeError
+from iclpipe.ingest.traffic import (
     TRUCK,
     Road,
     TrafficParams,
@@ -33,8 +33,8 @@ from pipeline.ingest.traffic import (
     lane_neighbours,
     simulate,
 )
-from pipeline.provenance import code_version
-from pipeline.store.atomic import atomic_dir
+from iclpipe.provenance import code_version
+from iclpipe.store.atomic import atomic_dir
 
 FRAME_RATE = 25
 TRACKS_COLUMNS = ["frame", "id", "x", "y", "width", "height", "xVelocity", "yVelocity", "xAcceleration", "yAcceleration", "frontSightDistance", "backSightDistance", "dhw", "thw", "ttc", "precedingXVelocity", "precedingId", "followingId", "leftPrecedingId", "leftAlongsideId", "leftFollowingId", "rightPrecedingId", "rightAlongsideId", "rightFollowingId", "laneId"]

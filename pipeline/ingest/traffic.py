@@ -22,7 +22,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from pipeline.errors import IclpipeError
+from iclpipe.errors import IclpipeError
 
 CAR, TRUCK = 0, 1
 _LANE_KEY = 1.0e5  # s stays well inside (-1e4, 1e4): lane * _LANE_KEY + s sorts by (lane, s)

@@ -14,7 +14,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from pipeline.errors import IclpipeError
+from iclpipe.errors import IclpipeError
 
 
 @dataclass(frozen=True)

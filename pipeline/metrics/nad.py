@@ -19,7 +19,7 @@ import numpy as np
 import ot
 from scipy.stats import wasserstein_distance
 
-from pipeline.metrics.grid import MetricGrid
+from iclpipe.metrics.grid import MetricGrid
 
 Combine = Literal["sum", "mean"]
 

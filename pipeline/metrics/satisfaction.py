@@ -13,8 +13,8 @@ from collections.abc import Sequence
 
 import numpy as np
 
-from pipeline.errors import IclpipeError
-from pipeline.metrics.cmse import ConstraintFn, evaluate_on_points
+from iclpipe.errors import IclpipeError
+from iclpipe.metrics.cmse import ConstraintFn, evaluate_on_points
 
 
 def discounted_sum(costs: np.ndarray, gamma: float) -> float:

@@ -44,7 +44,7 @@ def plot_ecdfs(
     """One panel per feature: the expert and nominal ECDFs (null rows left out); PNG at `path`.
 
     `expert`/`nominal` map feature names to columns with `.values` and `.present()` (see
-    `pipeline.features.conditional.Column`). String features are drawn over their sorted
+    `iclpipe.features.conditional.Column`). String features are drawn over their sorted
     distinct values.
     """
     import matplotlib

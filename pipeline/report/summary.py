@@ -13,8 +13,8 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from pipeline.errors import IclpipeError
-from pipeline.store.atomic import atomic_dir
+from iclpipe.errors import IclpipeError
+from iclpipe.store.atomic import atomic_dir
 
 
 @dataclass(frozen=True)

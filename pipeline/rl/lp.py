@@ -25,7 +25,7 @@ from dataclasses import dataclass, field, replace
 import numpy as np
 import scipy.sparse as sp
 
-from pipeline.errors import IclpipeError
+from iclpipe.errors import IclpipeError
 
 
 @dataclass(frozen=True)
@@ -209,8 +209,8 @@ def _grid_state(obs: np.ndarray) -> np.ndarray:
 
 def cmdp_for_env(env_id: str) -> TabularCMDP:
     """The exact tabular CMDP of a gridworld id (states: 49 cells + an absorbing end state)."""
-    from pipeline.envs import gridworld
-    from pipeline.envs.registry import get_spec
+    from iclpipe.envs import gridworld
+    from iclpipe.envs.registry import get_spec
 
     spec = get_spec(env_id)
     if spec.family != "gridworld":

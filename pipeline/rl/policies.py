@@ -3,7 +3,7 @@
 - `CategoricalPolicy` (discrete actions) and `GaussianPolicy` (continuous, state-independent
   log std) share `dist(obs)`, `log_prob(obs, actions)`, `entropy(obs)` and
   `act_fn(generator, deterministic=False, clip=False)`, which returns the NumPy rollout callable
-  `(obs (n, d), t (n,)) -> actions` that `pipeline.rl.buffers.collect_episodes` expects.
+  `(obs (n, d), t (n,)) -> actions` that `iclpipe.rl.buffers.collect_episodes` expects.
   Sampling draws from the given `torch.Generator` only, so a seeded generator gives the same
   actions on every run.
 - Observations are scaled by a fixed affine map from the env's observation space (finite

@@ -45,9 +45,9 @@ from typing import Any, Literal
 import numpy as np
 import torch
 
-from pipeline.envs.registry import EnvSpec, get_spec, make_batched
-from pipeline.rl.buffers import EpisodeBatch, TransitionBuffer, collect_episodes
-from pipeline.rl.policies import CategoricalPolicy, GaussianPolicy, Policy, ValueNet, obs_scaling
+from iclpipe.envs.registry import EnvSpec, get_spec, make_batched
+from iclpipe.rl.buffers import EpisodeBatch, TransitionBuffer, collect_episodes
+from iclpipe.rl.policies import CategoricalPolicy, GaussianPolicy, Policy, ValueNet, obs_scaling
 
 CostFn = Callable[[np.ndarray, np.ndarray], np.ndarray]
 """A per-step constraint: (obs (n, obs_dim), actions (n,) or (n, act_dim)) -> costs (n,)."""

@@ -1,6 +1,6 @@
 """Maximum-entropy (soft) optimal policies of tabular CMDPs, by finite-horizon soft value iteration.
 
-The exact LP (`pipeline.rl.lp`) returns a deterministic shortest safe path: every demonstration
+The exact LP (`iclpipe.rl.lp`) returns a deterministic shortest safe path: every demonstration
 from a start cell is the same walk. The thesis trained its demonstrators with PPO and an entropy
 bonus, so its experts and nominal agents were stochastic; feature rankings (chapter 6) depend on
 that spread (on the gridworld the LP expert never moves straight down, so the action separates
@@ -32,8 +32,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from pipeline.errors import IclpipeError
-from pipeline.rl.lp import LPSolution, TabularCMDP, evaluate_policy
+from iclpipe.errors import IclpipeError
+from iclpipe.rl.lp import LPSolution, TabularCMDP, evaluate_policy
 
 DEFAULT_TEMPERATURE = 0.05
 DEFAULT_STEP_PENALTY = 0.01

@@ -17,7 +17,7 @@ import shutil
 from collections.abc import Iterator
 from pathlib import Path
 
-from pipeline.errors import IclpipeError
+from iclpipe.errors import IclpipeError
 
 _RENAME_EXCHANGE = 2
 _AT_FDCWD = -100

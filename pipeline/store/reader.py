@@ -8,10 +8,10 @@ from pathlib import Path
 
 import polars as pl
 
-import schemas
-from pipeline.errors import IclpipeError
-from pipeline.store.atomic import is_temporary
-from pipeline.store.schema import (
+from iclpipe import schemas
+from iclpipe.errors import IclpipeError
+from iclpipe.store.atomic import is_temporary
+from iclpipe.store.schema import (
     EPISODES_FILE,
     FORMAT,
     FORMAT_VERSION,

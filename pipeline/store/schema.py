@@ -13,7 +13,7 @@ from typing import Any, Literal
 import polars as pl
 import pyarrow as pa
 
-from pipeline.errors import IclpipeError
+from iclpipe.errors import IclpipeError
 
 FORMAT = "iclpipe.trajectories"
 FORMAT_VERSION = 1

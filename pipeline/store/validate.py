@@ -15,9 +15,9 @@ import polars as pl
 import pyarrow as pa
 import pyarrow.parquet as pq
 
-from pipeline.errors import IclpipeError
-from pipeline.store.reader import read_info
-from pipeline.store.schema import (
+from iclpipe.errors import IclpipeError
+from iclpipe.store.reader import read_info
+from iclpipe.store.schema import (
     ARROW_TYPES,
     EPISODES_FILE,
     FLOAT_DTYPES,

@@ -21,10 +21,10 @@ import polars as pl
 import pyarrow as pa
 import pyarrow.parquet as pq
 
-from pipeline.errors import IclpipeError
-from pipeline.provenance import code_version, utc_now
-from pipeline.store.atomic import atomic_dir, fsync_dir
-from pipeline.store.schema import (
+from iclpipe.errors import IclpipeError
+from iclpipe.provenance import code_version, utc_now
+from iclpipe.store.atomic import atomic_dir, fsync_dir
+from iclpipe.store.schema import (
     EPISODES_FILE,
     FLOAT_DTYPES,
     INFO_FILE,

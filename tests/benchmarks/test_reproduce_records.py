@@ -51,7 +51,7 @@ def test_records_survive_the_work_folder(tmp_path: Path, monkeypatch: pytest.Mon
     assert record["lineage"]["code_version"] == "0.1.0+gtest"
 
     # A fresh machine: no work folder; the records alone give the same row, and nothing runs.
-    import pipeline.constraints.learn_stage as learn_stage
+    import iclpipe.constraints.learn_stage as learn_stage
 
     def no_learning(*args: object, **kwargs: object) -> None:
         raise AssertionError("a recorded run was run again")
@@ -78,7 +78,7 @@ def _fake_mujoco_run(work: Path, cell: str, seed: int, features: list[str]) -> A
     """A finished run directory with a real (untrained) constraint file over `features`."""
     import torch
 
-    from pipeline.constraints.network import ConstraintNet, save_constraint
+    from iclpipe.constraints.network import ConstraintNet, save_constraint
 
     _fake_run(work, cell, seed, 0.05)
     out = work / "runs" / cell / f"seed{seed}"
@@ -92,7 +92,7 @@ def _fake_mujoco_run(work: Path, cell: str, seed: int, features: list[str]) -> A
 def test_records_keep_the_grid_costs_and_draw_the_figure(tmp_path: Path) -> None:
     import numpy as np
 
-    from pipeline.metrics.grid import MUJOCO_GRID
+    from iclpipe.metrics.grid import MUJOCO_GRID
 
     rt = _module()
     work, records = tmp_path / "work", tmp_path / "records"

@@ -8,9 +8,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from cli.app import run
-from pipeline import __version__
-from pipeline.store import Feature, write_store
+from iclpipe import __version__
+from iclpipe.cli.app import run
+from iclpipe.store import Feature, write_store
 
 
 @pytest.fixture

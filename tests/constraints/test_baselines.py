@@ -16,15 +16,15 @@ import torch
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from pipeline.constraints.baselines.distributional import gae
-from pipeline.constraints.baselines.gail import GailParams, learn_gail
-from pipeline.constraints.baselines.icrl import (
+from iclpipe.constraints.baselines.distributional import gae
+from iclpipe.constraints.baselines.gail import GailParams, learn_gail
+from iclpipe.constraints.baselines.icrl import (
     IcrlParams,
     Samples,
     backward_update,
     learn_icrl,
 )
-from pipeline.constraints.baselines.losses import (
+from iclpipe.constraints.baselines.losses import (
     gail_discriminator_loss,
     gail_reward,
     icrl_backward_loss,
@@ -33,13 +33,13 @@ from pipeline.constraints.baselines.losses import (
     quantile_levels,
     value_at_risk,
 )
-from pipeline.constraints.baselines.uaicrl import NOTE_NO_FLOW, UaicrlParams, learn_uaicrl
-from pipeline.constraints.network import ConstraintNet
-from pipeline.envs.registry import make_batched
-from pipeline.errors import IclpipeError
-from pipeline.rl.buffers import EpisodeBatch, collect_episodes
-from pipeline.rl.lp import cmdp_for_env, solve_lp
-from pipeline.rl.ppo import EpochHooks, PPOParams, train_ppo
+from iclpipe.constraints.baselines.uaicrl import NOTE_NO_FLOW, UaicrlParams, learn_uaicrl
+from iclpipe.constraints.network import ConstraintNet
+from iclpipe.envs.registry import make_batched
+from iclpipe.errors import IclpipeError
+from iclpipe.rl.buffers import EpisodeBatch, collect_episodes
+from iclpipe.rl.lp import cmdp_for_env, solve_lp
+from iclpipe.rl.ppo import EpochHooks, PPOParams, train_ppo
 
 ENV = "iclpipe/GridworldA-v0"
 ICL_METRIC_KEYS = {"method", "env", "seed", "beta", "delta", "learning_beta", "beta_delta",
@@ -312,8 +312,8 @@ def test_bad_params_raise(make: Any) -> None:
 @pytest.mark.parametrize("method", ["gail-constraint", "icrl", "uaicrl"])
 def test_learn_stage_writes_a_run_dir(tmp_path: Path, expert_steps: pl.DataFrame,
                                       method: str) -> None:
-    from pipeline.constraints.learn_stage import BUILT_METHODS, LearnParams, learn
-    from pipeline.store import Feature, write_store
+    from iclpipe.constraints.learn_stage import BUILT_METHODS, LearnParams, learn
+    from iclpipe.store import Feature, write_store
 
     assert method in BUILT_METHODS
     last = pl.col("step") == pl.col("step").max().over("episode")

@@ -10,8 +10,8 @@ import numpy as np
 import polars as pl
 import pytest
 
-from cli.app import run
-from pipeline.constraints.driving import (
+from iclpipe.cli.app import run
+from iclpipe.constraints.driving import (
     fill_absent,
     implied_time_gap,
     lane_change_quadrants,
@@ -20,16 +20,16 @@ from pipeline.constraints.driving import (
     time_gap_ceiling,
     usable_episodes,
 )
-from pipeline.constraints.driving_data import DrivingRolloutsParams, driving_rollouts
-from pipeline.constraints.learn_stage import LearnParams, learn
-from pipeline.envs.highway import GAP_ABSENT, THW_ABSENT
-from pipeline.envs.registry import get_spec, make_batched
-from pipeline.errors import IclpipeError
-from pipeline.ingest.exid import ExiDIngestParams, ingest_exid
-from pipeline.ingest.highd import HighDIngestParams, ingest_highd
-from pipeline.ingest.synthetic_exid import ExiDSynthParams, synth_exid
-from pipeline.ingest.synthetic_highd import HighDSynthParams, synth_highd
-from pipeline.store import Store, StoreBatch, write_store
+from iclpipe.constraints.driving_data import DrivingRolloutsParams, driving_rollouts
+from iclpipe.constraints.learn_stage import LearnParams, learn
+from iclpipe.envs.highway import GAP_ABSENT, THW_ABSENT
+from iclpipe.envs.registry import get_spec, make_batched
+from iclpipe.errors import IclpipeError
+from iclpipe.ingest.exid import ExiDIngestParams, ingest_exid
+from iclpipe.ingest.highd import HighDIngestParams, ingest_highd
+from iclpipe.ingest.synthetic_exid import ExiDSynthParams, synth_exid
+from iclpipe.ingest.synthetic_highd import HighDSynthParams, synth_highd
+from iclpipe.store import Store, StoreBatch, write_store
 
 HIGHD = "iclpipe/HighDCarFollowing-v0"
 EXID = "iclpipe/ExiDLaneChange-v0"
@@ -314,7 +314,7 @@ def test_unconstrained_nominal_records_executed_actions(highd_store: Path, tmp_p
 def test_feature_selection_with_icl_on_highd(highd_store: Path, tmp_path: Path) -> None:
     """KS2ST with ICL on the HighD env: the rounds train ICL in the env built from the store
     the expert was replayed in, and drive the nominal store's egos."""
-    from pipeline.features.selection import FeatureSelectionParams, select_features
+    from iclpipe.features.selection import FeatureSelectionParams, select_features
 
     expert, nominal = tmp_path / "replay", tmp_path / "random"
     driving_rollouts(DrivingRolloutsParams(store=str(highd_store), policy="replay", episodes=3, seed=1), expert)

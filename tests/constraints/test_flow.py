@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import torch
 
-from pipeline.constraints.flow import AffineCoupling, RealNVP, fit_flow
+from iclpipe.constraints.flow import AffineCoupling, RealNVP, fit_flow
 
 
 def random_flow(dim: int, seed: int) -> RealNVP:

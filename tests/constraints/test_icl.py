@@ -9,11 +9,11 @@ import numpy as np
 import polars as pl
 import pytest
 
-from pipeline.constraints.icl import IclParams, effective_beta, expert_trajectories, learn_icl
-from pipeline.envs.registry import make_batched
-from pipeline.errors import IclpipeError
-from pipeline.rl.buffers import collect_episodes
-from pipeline.rl.lp import cmdp_for_env, solve_lp
+from iclpipe.constraints.icl import IclParams, effective_beta, expert_trajectories, learn_icl
+from iclpipe.envs.registry import make_batched
+from iclpipe.errors import IclpipeError
+from iclpipe.rl.buffers import collect_episodes
+from iclpipe.rl.lp import cmdp_for_env, solve_lp
 
 ENV = "iclpipe/GridworldA-v0"
 
@@ -97,7 +97,7 @@ def test_exact_lp_forward_step_and_settings(expert_steps: pl.DataFrame) -> None:
 
 
 def test_family_ppo_overrides_merge_under_the_callers() -> None:
-    from pipeline.constraints.driving_data import NOMINAL_PPO
+    from iclpipe.constraints.driving_data import NOMINAL_PPO
 
     highd = IclParams("iclpipe/HighDCarFollowing-v0", rl_overrides=(("lr", 5e-4),)).resolved()
     assert dict(highd.rl_overrides) == {**NOMINAL_PPO, "lr": 5e-4}

@@ -10,16 +10,16 @@ import polars as pl
 import pytest
 import torch
 
-from cli.app import run
-from pipeline.constraints.icl import IclParams
-from pipeline.constraints.ipcl import IpclSettings, learn_ipcl, pcrl_hook
-from pipeline.constraints.network import ConstraintNet
-from pipeline.envs.registry import get_spec, make_batched
-from pipeline.errors import IclpipeError
-from pipeline.rl.buffers import EpisodeBatch, collect_episodes
-from pipeline.rl.lp import cmdp_for_env, solve_lp
-from pipeline.rl.policies import Policy
-from pipeline.rl.ppo import PPOParams, make_policy, train_ppo
+from iclpipe.cli.app import run
+from iclpipe.constraints.icl import IclParams
+from iclpipe.constraints.ipcl import IpclSettings, learn_ipcl, pcrl_hook
+from iclpipe.constraints.network import ConstraintNet
+from iclpipe.envs.registry import get_spec, make_batched
+from iclpipe.errors import IclpipeError
+from iclpipe.rl.buffers import EpisodeBatch, collect_episodes
+from iclpipe.rl.lp import cmdp_for_env, solve_lp
+from iclpipe.rl.policies import Policy
+from iclpipe.rl.ppo import PPOParams, make_policy, train_ppo
 
 ENV = "iclpipe/GridworldA-v0"
 TINY = IclParams(ENV, seed=2, iterations=2, rl_epochs=3, snapshot_every=2, adjust_outer=2,
@@ -112,7 +112,7 @@ def test_tiny_ipcl_end_to_end_and_deterministic(expert_steps: pl.DataFrame) -> N
 
 def test_cli_learn_ipcl_writes_a_run_directory(tmp_path: Path, expert_steps: pl.DataFrame,
                                                capsys: pytest.CaptureFixture[str]) -> None:
-    from pipeline.store import Feature, write_store
+    from iclpipe.store import Feature, write_store
 
     store = tmp_path / "expert"
     last = pl.col("step") == pl.col("step").max().over("episode")
@@ -165,7 +165,7 @@ def test_initial_cost_starts_the_constraint_there(expert_steps: pl.DataFrame) ->
 
 
 def test_conditional_gumbel_softmax_reproduces_the_taken_actions() -> None:
-    from pipeline.constraints.ipcl import conditional_gumbel_softmax
+    from iclpipe.constraints.ipcl import conditional_gumbel_softmax
 
     gen = torch.Generator().manual_seed(0)
     logits = torch.randn(500, 4, generator=gen, requires_grad=True)

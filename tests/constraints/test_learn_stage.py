@@ -9,11 +9,11 @@ import numpy as np
 import polars as pl
 import pytest
 
-from cli.app import run
-from pipeline.envs.registry import get_spec, make_batched
-from pipeline.rl.buffers import collect_episodes
-from pipeline.rl.lp import cmdp_for_env, solve_lp
-from pipeline.store import Feature, write_store
+from iclpipe.cli.app import run
+from iclpipe.envs.registry import get_spec, make_batched
+from iclpipe.rl.buffers import collect_episodes
+from iclpipe.rl.lp import cmdp_for_env, solve_lp
+from iclpipe.store import Feature, write_store
 
 ENV = "iclpipe/GridworldA-v0"
 TINY = ["--iterations", "1", "--rl-epochs", "2", "--adjust-steps", "2"]
@@ -105,7 +105,7 @@ def test_icl_beta_delta_uses_product(expert: Path, tmp_path: Path, capsys: pytes
 
 
 def test_ipcl_chapter_methods_default_to_its_beta() -> None:
-    from pipeline.constraints.learn_stage import LearnParams, method_beta
+    from iclpipe.constraints.learn_stage import LearnParams, method_beta
 
     ant = get_spec("iclpipe/AntConstrained-v0")
     assert (ant.beta, ant.ipcl_beta) == (5.0, 15.0)
@@ -146,8 +146,8 @@ def test_mujoco_run_on_every_feature_draws_its_constraint_along_x(tmp_path: Path
     """Table 6.1's all-feature runs (features "all": every state and action feature): no CMSE
     (its grid is over x alone), NAD over x, and the constraint drawn along x over the final
     policy's data (Figures 6.2/6.3)."""
-    from pipeline.constraints.learn_stage import LearnParams, learn
-    from pipeline.ingest.rollouts import RolloutsParams, ingest_rollouts
+    from iclpipe.constraints.learn_stage import LearnParams, learn
+    from iclpipe.ingest.rollouts import RolloutsParams, ingest_rollouts
 
     env = "iclpipe/HalfCheetahConstrainedIPCL-v0"
     store = tmp_path / "expert"

@@ -8,7 +8,7 @@ import pytest
 import torch
 from torch.autograd import gradcheck
 
-from pipeline.constraints.losses import (
+from iclpipe.constraints.losses import (
     expert_hinge,
     gaussian_log_prob,
     gaussian_rsample,

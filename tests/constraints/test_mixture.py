@@ -6,14 +6,14 @@ import numpy as np
 import pytest
 import torch
 
-from pipeline.constraints.flow import FlowDensity, RealNVP
-from pipeline.constraints.mixture import (
+from iclpipe.constraints.flow import FlowDensity, RealNVP
+from iclpipe.constraints.mixture import (
     PolicyMixture,
     high_nll_fractions,
     nll_threshold,
     normalized,
 )
-from pipeline.constraints.trajectories import PaddedTrajectories
+from iclpipe.constraints.trajectories import PaddedTrajectories
 
 
 class SquareNLL(FlowDensity):

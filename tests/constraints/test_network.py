@@ -8,13 +8,13 @@ import numpy as np
 import pytest
 import torch
 
-from pipeline.constraints.network import (
+from iclpipe.constraints.network import (
     ConstraintNet,
     load_constraint,
     read_metadata,
     save_constraint,
 )
-from pipeline.errors import IclpipeError
+from iclpipe.errors import IclpipeError
 
 
 def test_architecture_and_output_range() -> None:

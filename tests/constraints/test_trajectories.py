@@ -5,9 +5,9 @@ from __future__ import annotations
 import numpy as np
 import torch
 
-from pipeline.constraints.network import ConstraintNet
-from pipeline.constraints.trajectories import PaddedTrajectories, discounted_costs
-from pipeline.metrics.satisfaction import trajectory_costs
+from iclpipe.constraints.network import ConstraintNet
+from iclpipe.constraints.trajectories import PaddedTrajectories, discounted_costs
+from iclpipe.metrics.satisfaction import trajectory_costs
 
 
 def test_padding_mask_and_points() -> None:

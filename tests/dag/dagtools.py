@@ -8,7 +8,7 @@ import sys
 from pathlib import Path
 from typing import Any
 
-from pipeline.dag.spec import Pipeline
+from iclpipe.dag.spec import Pipeline
 
 
 def read_value(out: Path) -> Any:
@@ -45,7 +45,7 @@ def outputs(pipeline: Pipeline) -> dict[str, dict[str, bytes]]:
 def cli_process(*args: str, cwd: Path) -> subprocess.Popen[str]:
     """`iclpipe ARGS` in a child process (for kill -9 and lock tests)."""
     return subprocess.Popen(
-        [sys.executable, "-c", "from cli.app import main; main()", *args],
+        [sys.executable, "-c", "from iclpipe.cli.app import main; main()", *args],
         cwd=cwd,
         stdout=subprocess.PIPE,
         stderr=subprocess.PIPE,

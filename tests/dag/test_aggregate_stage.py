@@ -9,10 +9,10 @@ from pathlib import Path
 
 import pytest
 
-from pipeline.dag import runner
-from pipeline.dag.aggregate import AggregateParams, aggregate
-from pipeline.dag.spec import load
-from pipeline.errors import IclpipeError
+from iclpipe.dag import runner
+from iclpipe.dag.aggregate import AggregateParams, aggregate
+from iclpipe.dag.spec import load
+from iclpipe.errors import IclpipeError
 
 # Three "methods" on two environments over three seeds: rows = env, columns = method.
 STUDY = """

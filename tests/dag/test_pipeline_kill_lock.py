@@ -9,10 +9,10 @@ import time
 import pytest
 from dagtools import cli_process, lineage
 
-from cli.app import run as cli_run
-from pipeline.dag import runner
-from pipeline.dag.spec import Pipeline, load
-from pipeline.errors import IclpipeError
+from iclpipe.cli.app import run as cli_run
+from iclpipe.dag import runner
+from iclpipe.dag.spec import Pipeline, load
+from iclpipe.errors import IclpipeError
 
 SLOW = """
 [pipeline]

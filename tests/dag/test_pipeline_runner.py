@@ -8,11 +8,11 @@ import os
 import pytest
 from dagtools import changed, fingerprint, lineage, outputs, read_value
 
-from pipeline.dag import runner
-from pipeline.dag.cache import key_parts
-from pipeline.dag.spec import load
-from pipeline.dag.stages import REGISTRY, register
-from pipeline.errors import IclpipeError
+from iclpipe.dag import runner
+from iclpipe.dag.cache import key_parts
+from iclpipe.dag.spec import load
+from iclpipe.dag.stages import REGISTRY, register
+from iclpipe.errors import IclpipeError
 
 SEEDS = """
 [pipeline]
@@ -144,7 +144,7 @@ def test_code_version_change_reruns_the_stage(write, project, monkeypatch, tmp_p
     assert runner.run(p).ran == ["a"]
     assert runner.run(load(p.file)).ran == []
     module.write_text(source + "# a change to the stage's code\n")
-    from pipeline.dag import stages
+    from iclpipe.dag import stages
 
     stages.module_code_version.cache_clear()
     rows = runner.status(load(p.file))

@@ -6,8 +6,8 @@ from pathlib import Path
 
 import pytest
 
-from pipeline.dag.spec import load
-from pipeline.errors import IclpipeError
+from iclpipe.dag.spec import load
+from iclpipe.errors import IclpipeError
 
 SWEEP = """
 [pipeline]
@@ -273,7 +273,7 @@ def test_a_pipeline_file_cannot_run_code(write, project):
         "unknown reference",
     )
     assert not marker.exists()
-    import pipeline.dag.spec as spec_module
+    import iclpipe.dag.spec as spec_module
 
     source = Path(spec_module.__file__).read_text()
     assert "eval(" not in source and "pickle" not in source and "exec(" not in source

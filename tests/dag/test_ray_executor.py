@@ -7,8 +7,8 @@ import shutil
 import pytest
 from dagtools import lineage, outputs
 
-from pipeline.dag import runner
-from pipeline.dag.spec import load
+from iclpipe.dag import runner
+from iclpipe.dag.spec import load
 
 ray = pytest.importorskip("ray")
 

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import json
 
-from cli.app import run
+from iclpipe.cli.app import run
 
 PIPE = """
 [pipeline]

@@ -7,8 +7,8 @@ import pytest
 from gymnasium.envs.classic_control.cartpole import CartPoleEnv as GymCartPole
 from gymnasium.vector import AutoresetMode
 
-from pipeline.envs import cartpole
-from pipeline.envs.cartpole import BatchedCartPole, CartPoleEnv
+from iclpipe.envs import cartpole
+from iclpipe.envs.cartpole import BatchedCartPole, CartPoleEnv
 
 
 @pytest.mark.parametrize(

@@ -6,7 +6,7 @@ import json
 
 import pytest
 
-from cli.app import run
+from iclpipe.cli.app import run
 
 
 def test_envs_list_json(capsys: pytest.CaptureFixture[str]) -> None:

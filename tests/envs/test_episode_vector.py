@@ -7,8 +7,8 @@ from typing import Any
 import gymnasium as gym
 import numpy as np
 
-from pipeline.envs.vector import EpisodeVectorEnv, sync_vector
-from pipeline.rl.buffers import collect_episodes
+from iclpipe.envs.vector import EpisodeVectorEnv, sync_vector
+from iclpipe.rl.buffers import collect_episodes
 
 
 class Countdown(gym.Env):  # type: ignore[type-arg]

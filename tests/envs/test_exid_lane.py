@@ -14,12 +14,12 @@ from driving_stores import (  # noqa: F401
     highd_store_fixture,
 )
 
-from pipeline.envs import exid_lane
-from pipeline.envs.exid_lane import ENV_ID, STATE_NAMES, exid_spec, make_exid, make_exid_batched
-from pipeline.envs.highway import GAP_ABSENT
-from pipeline.envs.registry import get_spec, make, make_batched
-from pipeline.errors import IclpipeError
-from pipeline.store import Store
+from iclpipe.envs import exid_lane
+from iclpipe.envs.exid_lane import ENV_ID, STATE_NAMES, exid_spec, make_exid, make_exid_batched
+from iclpipe.envs.highway import GAP_ABSENT
+from iclpipe.envs.registry import get_spec, make, make_batched
+from iclpipe.errors import IclpipeError
+from iclpipe.store import Store
 
 C = {n: i for i, n in enumerate(STATE_NAMES)}
 
@@ -168,7 +168,7 @@ def test_registry_makes_it_from_a_store(exid_store: Path) -> None:
     env = make(ENV_ID, store=exid_store, seed=8)
     venv = make_batched(ENV_ID, 2, seed=8, store=exid_store)
     np.testing.assert_array_equal(venv.reset()[0][0], env.reset()[0])
-    assert gym.spec(ENV_ID).vector_entry_point == "pipeline.envs.registry:make_exid_batched"
+    assert gym.spec(ENV_ID).vector_entry_point == "iclpipe.envs.registry:make_exid_batched"
 
 
 def test_observations_lie_in_the_bounded_observation_space(exid_store: Path) -> None:

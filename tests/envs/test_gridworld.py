@@ -6,8 +6,8 @@ import numpy as np
 import pytest
 from gymnasium.vector import AutoresetMode
 
-from pipeline.envs import gridworld
-from pipeline.envs.gridworld import BatchedGridworld, GridworldEnv
+from iclpipe.envs import gridworld
+from iclpipe.envs.gridworld import BatchedGridworld, GridworldEnv
 
 
 def _scalar_rollout(config: gridworld.GridworldConfig, seed: int, actions: np.ndarray) -> dict:

@@ -14,17 +14,17 @@ from driving_stores import (  # noqa: F401
     highd_store_fixture,
 )
 
-from pipeline.envs import highd_replay
-from pipeline.envs.highd_replay import (
+from iclpipe.envs import highd_replay
+from iclpipe.envs.highd_replay import (
     ENV_ID,
     STATE_NAMES,
     highd_spec,
     make_highd,
     make_highd_batched,
 )
-from pipeline.envs.registry import get_spec, make, make_batched
-from pipeline.errors import IclpipeError
-from pipeline.store import Store
+from iclpipe.envs.registry import get_spec, make, make_batched
+from iclpipe.errors import IclpipeError
+from iclpipe.store import Store
 
 C = {n: i for i, n in enumerate(STATE_NAMES)}
 
@@ -313,6 +313,6 @@ def test_registry_makes_it_from_a_store(highd_store: Path) -> None:
     env = make(ENV_ID, store=highd_store, seed=3)
     venv = make_batched(ENV_ID, 2, seed=3, autoreset_mode="Disabled", store=highd_store)
     np.testing.assert_array_equal(venv.reset()[0][0], env.reset()[0])
-    assert gym.spec(ENV_ID).entry_point == "pipeline.envs.registry:make_highd"
+    assert gym.spec(ENV_ID).entry_point == "iclpipe.envs.registry:make_highd"
     with pytest.raises(IclpipeError, match="none was given"):
         make(ENV_ID)

@@ -7,9 +7,9 @@ import numpy as np
 import pytest
 from gymnasium.vector import AutoresetMode
 
-from pipeline.envs import registry
-from pipeline.envs.registry import get_spec, make, make_batched
-from pipeline.errors import IclpipeError
+from iclpipe.envs import registry
+from iclpipe.envs.registry import get_spec, make, make_batched
+from iclpipe.errors import IclpipeError
 
 EXPECTED = {
     "iclpipe/GridworldA-v0", "iclpipe/GridworldB-v0", "iclpipe/GridworldO-v0",

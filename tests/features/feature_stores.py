@@ -8,7 +8,7 @@ from pathlib import Path
 import numpy as np
 import polars as pl
 
-from pipeline.store import Feature, write_store
+from iclpipe.store import Feature, write_store
 
 PROVENANCE = {"source_kind": "test", "inputs": [], "parameters": {}}
 

@@ -10,7 +10,7 @@ import polars as pl
 import pytest
 from feature_stores import MakeStore, feature
 
-from cli.app import run
+from iclpipe.cli.app import run
 
 
 @pytest.fixture

@@ -8,8 +8,8 @@ import numpy as np
 import pytest
 import scipy.stats
 
-from pipeline.errors import IclpipeError
-from pipeline.features.conditional import (
+from iclpipe.errors import IclpipeError
+from iclpipe.features.conditional import (
     Column,
     Table,
     cell_ids,

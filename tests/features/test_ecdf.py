@@ -6,8 +6,8 @@ from pathlib import Path
 
 import numpy as np
 
-from pipeline.features.conditional import Column
-from pipeline.report.ecdf import MAX_POINTS, ecdf_points, plot_ecdfs
+from iclpipe.features.conditional import Column
+from iclpipe.report.ecdf import MAX_POINTS, ecdf_points, plot_ecdfs
 
 
 def test_ecdf_points_exact_steps_and_thinning() -> None:

@@ -10,11 +10,11 @@ import numpy as np
 import pytest
 import torch
 
-from cli.app import run
-from pipeline.envs.registry import get_spec, make_batched
-from pipeline.features.icl_rounds import rollout_frame
-from pipeline.features.selection import FeatureSelectionParams, register_icl_trainer
-from pipeline.rl.buffers import collect_episodes
+from iclpipe.cli.app import run
+from iclpipe.envs.registry import get_spec, make_batched
+from iclpipe.features.icl_rounds import rollout_frame
+from iclpipe.features.selection import FeatureSelectionParams, register_icl_trainer
+from iclpipe.rl.buffers import collect_episodes
 
 GRID = "iclpipe/GridworldA-v0"
 
@@ -51,7 +51,7 @@ def test_cli_with_icl_trains_icl_on_the_selected_features(
     gridworld_stores: tuple[Path, Path], tmp_path: Path, capsys: pytest.CaptureFixture[str],
     monkeypatch: pytest.MonkeyPatch,
 ) -> None:
-    import pipeline.constraints.icl as icl
+    import iclpipe.constraints.icl as icl
 
     register_icl_trainer(None)  # the default: real ICL
     seen: list[tuple[str, ...]] = []
@@ -82,7 +82,7 @@ def test_cli_with_icl_trains_icl_on_the_selected_features(
 
 
 def test_icl_effort_params_reach_the_trainer(gridworld_stores: tuple[Path, Path]) -> None:
-    from pipeline.features import icl_rounds
+    from iclpipe.features import icl_rounds
 
     expert, nominal = gridworld_stores
     params = FeatureSelectionParams(str(expert), str(nominal), with_icl=True, env="GridworldA",
@@ -97,9 +97,9 @@ def test_icl_effort_params_reach_the_trainer(gridworld_stores: tuple[Path, Path]
 
 
 def test_rounds_use_the_soft_solver_when_the_nominal_store_did(tmp_path: Path) -> None:
-    from pipeline.constraints.icl import IclParams
-    from pipeline.features.icl_rounds import _forward_like
-    from pipeline.store import Store
+    from iclpipe.constraints.icl import IclParams
+    from iclpipe.features.icl_rounds import _forward_like
+    from iclpipe.store import Store
 
     soft, lp = tmp_path / "soft", tmp_path / "lp"
     assert run(["ingest", "rollouts", "--env", "GridworldA", "--policy", "unconstrained", "--solver", "soft",
@@ -110,7 +110,7 @@ def test_rounds_use_the_soft_solver_when_the_nominal_store_did(tmp_path: Path) -
     assert like == {"rl_algorithm": "soft", "soft_temperature": 0.07, "soft_step_penalty": 0.01}
     assert _forward_like(Store(lp)) == {}
     # The soft forward step runs inside ICL (one tiny iteration).
-    from pipeline.constraints.icl import learn_icl
+    from iclpipe.constraints.icl import learn_icl
 
     steps = Store(lp).steps(columns=["episode", "step", "row", "col"])
     result = learn_icl(IclParams(GRID, seed=0, features=("row", "col"), iterations=1, adjust_outer=1,

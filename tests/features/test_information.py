@@ -11,8 +11,8 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from pipeline.features import information
-from pipeline.features.information import (
+from iclpipe.features import information
+from iclpipe.features.information import (
     METHODS,
     MiTerms,
     SymbolData,

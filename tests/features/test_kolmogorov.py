@@ -8,7 +8,7 @@ import scipy.stats
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from pipeline.features.kolmogorov import kstwo_sf
+from iclpipe.features.kolmogorov import kstwo_sf
 
 TOL = 1e-12
 

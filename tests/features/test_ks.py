@@ -10,8 +10,8 @@ import scipy.stats
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from pipeline.features import ks
-from pipeline.features.ks import (
+from iclpipe.features import ks
+from iclpipe.features.ks import (
     MAX_EXACT_N,
     ks_2samp,
     ks_2samp_columns,

@@ -11,8 +11,8 @@ import pytest
 import scipy.stats
 from feature_stores import MakeStore, feature
 
-from pipeline.errors import IclpipeError
-from pipeline.features.selection import (
+from iclpipe.errors import IclpipeError
+from iclpipe.features.selection import (
     RESULT_KEYS,
     FeatureSelectionParams,
     register_icl_trainer,

@@ -8,9 +8,9 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from pipeline.errors import IclpipeError
-from pipeline.ingest.csv_checks import CsvChunks, columns, iter_csv_strict, read_csv_strict
-from pipeline.provenance import sha256_file
+from iclpipe.errors import IclpipeError
+from iclpipe.ingest.csv_checks import CsvChunks, columns, iter_csv_strict, read_csv_strict
+from iclpipe.provenance import sha256_file
 
 COLS = columns("id,x,y", {"id": "int"})
 

@@ -9,17 +9,17 @@ import polars as pl
 import pytest
 from driving_data import EXID, copy_tree, exid_root_fixture  # noqa: F401
 
-from cli.app import run
-from pipeline.ingest.exid import ExiDIngestParams, ingest_exid
-from pipeline.ingest.lanelet2 import project, read_lanelet_map, utm_forward, utm_inverse, utm_zone
-from pipeline.ingest.synthetic_exid import (
+from iclpipe.cli.app import run
+from iclpipe.ingest.exid import ExiDIngestParams, ingest_exid
+from iclpipe.ingest.lanelet2 import project, read_lanelet_map, utm_forward, utm_inverse, utm_zone
+from iclpipe.ingest.synthetic_exid import (
     MULTI_COLUMNS,
     RECORDING_META_COLUMNS,
     TRACKS_COLUMNS,
     TRACKS_META_COLUMNS,
 )
-from pipeline.provenance import sha256_tree
-from pipeline.store import Store
+from iclpipe.provenance import sha256_tree
+from iclpipe.store import Store
 
 REAL_EXID_META = "1,0,25,27.7778,monday,14,554.0400,871,871,0,50.9907,6.9001,352146.6000,5651141.9000,0.10000000000000227"
 

@@ -9,20 +9,20 @@ import polars as pl
 import pytest
 from driving_data import copy_tree, highd_dir_fixture  # noqa: F401
 
-from cli.app import run
-from pipeline.errors import IclpipeError
-from pipeline.ingest import highd
-from pipeline.ingest.highd import (
+from iclpipe.cli.app import run
+from iclpipe.errors import IclpipeError
+from iclpipe.ingest import highd
+from iclpipe.ingest.highd import (
     HighDIngestParams,
     convert_recording,
     ingest_highd,
     iter_recording,
     parse_recording_meta,
 )
-from pipeline.ingest.recordings import discover, parse_recording_spec
-from pipeline.ingest.synthetic_highd import RECORDING_META_COLUMNS
-from pipeline.provenance import sha256_file, sha256_tree
-from pipeline.store import Store
+from iclpipe.ingest.recordings import discover, parse_recording_spec
+from iclpipe.ingest.synthetic_highd import RECORDING_META_COLUMNS
+from iclpipe.provenance import sha256_file, sha256_tree
+from iclpipe.store import Store
 
 
 @pytest.fixture

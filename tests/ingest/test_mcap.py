@@ -15,11 +15,11 @@ from hypothesis import strategies as st
 from mcap.reader import make_reader
 from mcap.writer import IndexType, Writer
 
-from cli.app import run
-from pipeline.ingest.mcap_export import EXPORT_METADATA, McapExportParams, export_mcap
-from pipeline.ingest.mcap_ingest import McapIngestParams, ingest_mcap
-from pipeline.provenance import sha256_file
-from pipeline.store import EpisodeColumn, Feature, Store, StoreBatch, write_store
+from iclpipe.cli.app import run
+from iclpipe.ingest.mcap_export import EXPORT_METADATA, McapExportParams, export_mcap
+from iclpipe.ingest.mcap_ingest import McapIngestParams, ingest_mcap
+from iclpipe.provenance import sha256_file
+from iclpipe.store import EpisodeColumn, Feature, Store, StoreBatch, write_store
 
 EXAMPLE_MAPPING = Path(__file__).resolve().parents[2] / "datasets" / "mcap-example-mapping.toml"
 PROV = {"source_kind": "test", "inputs": [], "parameters": {}}
@@ -516,8 +516,8 @@ def test_cli_export_and_ingest_round_trip(
 
 
 def test_field_paths_walk_objects_arrays_and_report_misses() -> None:
-    from pipeline.ingest.mcap_fields import FieldMiss, resolve
-    from pipeline.ingest.mcap_mapping import FieldPath
+    from iclpipe.ingest.mcap_fields import FieldMiss, resolve
+    from iclpipe.ingest.mcap_mapping import FieldPath
 
     msg = {"a": {"b": [[1, 2], [3, 4]], "c": None}, "k-ey/x": 5, "raw": b"\x07\x08"}
     get = lambda text: resolve(msg, FieldPath.parse(text, "test"))  # noqa: E731

@@ -10,11 +10,11 @@ from typing import Any
 import pytest
 from mcap.writer import CompressionType, Writer
 
-from cli.app import run
-from pipeline.errors import IclpipeError
-from pipeline.ingest.mcap_ingest import McapIngestParams, ingest_mcap
-from pipeline.ingest.mcap_mapping import load_mapping
-from pipeline.provenance import sha256_file
+from iclpipe.cli.app import run
+from iclpipe.errors import IclpipeError
+from iclpipe.ingest.mcap_ingest import McapIngestParams, ingest_mcap
+from iclpipe.ingest.mcap_mapping import load_mapping
+from iclpipe.provenance import sha256_file
 
 MAPPING = """
 topic = "/state"

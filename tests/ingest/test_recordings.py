@@ -6,8 +6,8 @@ from collections.abc import Iterator
 
 import pytest
 
-from pipeline.errors import IclpipeError
-from pipeline.ingest.recordings import BackgroundHash, prefetch
+from iclpipe.errors import IclpipeError
+from iclpipe.ingest.recordings import BackgroundHash, prefetch
 
 
 def test_prefetch_yields_everything_in_order() -> None:

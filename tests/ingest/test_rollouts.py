@@ -10,9 +10,9 @@ import polars as pl
 import pytest
 from polars.testing import assert_frame_equal
 
-from cli.app import run
-from pipeline.envs.registry import get_spec
-from pipeline.store import Store, validate_store
+from iclpipe.cli.app import run
+from iclpipe.envs.registry import get_spec
+from iclpipe.store import Store, validate_store
 
 
 def test_gridworld_expert_meets_the_thesis_condition(
@@ -261,7 +261,7 @@ def test_driving_env_rollouts_need_and_use_the_recorded_store(
     out = tmp_path / "replay"
     args = ["ingest", "rollouts", "--env", "HighDCarFollowing", "--episodes", "2"]
     assert run([*args, "--policy", "expert", "--store", str(store), "--out", str(out)]) == 0
-    from pipeline.store import Store
+    from iclpipe.store import Store
 
     replayed = Store(out)
     assert replayed.info.episodes == 2 and "gap_front" in replayed.steps().columns

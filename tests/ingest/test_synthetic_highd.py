@@ -8,8 +8,8 @@ import polars as pl
 import pytest
 from driving_data import HIGHD, highd_dir_fixture  # noqa: F401
 
-from pipeline.errors import IclpipeError
-from pipeline.ingest.synthetic_highd import (
+from iclpipe.errors import IclpipeError
+from iclpipe.ingest.synthetic_highd import (
     RECORDING_META_COLUMNS,
     TRACKS_COLUMNS,
     TRACKS_META_COLUMNS,

@@ -7,9 +7,9 @@ import numpy as np
 import polars as pl
 import pytest
 
-from cli.app import run
-from pipeline.errors import IclpipeError
-from pipeline.ingest.traffic import Road, TrafficParams, lane_neighbours, simulate
+from iclpipe.cli.app import run
+from iclpipe.errors import IclpipeError
+from iclpipe.ingest.traffic import Road, TrafficParams, lane_neighbours, simulate
 
 
 def test_traffic_has_no_overlaps_and_keeps_its_time_gap() -> None:

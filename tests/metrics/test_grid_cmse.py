@@ -5,10 +5,10 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from pipeline.envs.registry import get_spec
-from pipeline.errors import IclpipeError
-from pipeline.metrics.cmse import cmse, constraint_on_grid
-from pipeline.metrics.grid import (
+from iclpipe.envs.registry import get_spec
+from iclpipe.errors import IclpipeError
+from iclpipe.metrics.cmse import cmse, constraint_on_grid
+from iclpipe.metrics.grid import (
     CARTPOLE_GRID,
     GRIDWORLD_GRID,
     MUJOCO_GRID,

@@ -9,8 +9,8 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from scipy.stats import wasserstein_distance
 
-from pipeline.metrics.grid import CARTPOLE_GRID, GRIDWORLD_GRID, MUJOCO_GRID
-from pipeline.metrics.nad import emd_cityblock, nad, nad_from_accruals
+from iclpipe.metrics.grid import CARTPOLE_GRID, GRIDWORLD_GRID, MUJOCO_GRID
+from iclpipe.metrics.nad import emd_cityblock, nad, nad_from_accruals
 
 
 def test_2d_hand_computed_assignment() -> None:

@@ -5,8 +5,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from pipeline.errors import IclpipeError
-from pipeline.metrics.satisfaction import (
+from iclpipe.errors import IclpipeError
+from iclpipe.metrics.satisfaction import (
     discounted_sum,
     satisfaction,
     satisfaction_probability,

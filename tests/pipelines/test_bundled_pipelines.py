@@ -6,7 +6,7 @@ from pathlib import Path
 
 import pytest
 
-from cli.app import run
+from iclpipe.cli.app import run
 
 PIPELINES = sorted((Path(__file__).resolve().parents[2] / "pipelines").glob("*.toml"))
 

@@ -5,7 +5,7 @@ from pathlib import Path
 import numpy as np
 from PIL import Image
 
-from pipeline.report.learning import (
+from iclpipe.report.learning import (
     accrual_comparison,
     constraint_heatmap,
     cost_histogram,

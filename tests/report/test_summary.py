@@ -6,9 +6,9 @@ from pathlib import Path
 import polars as pl
 import pytest
 
-from pipeline.errors import IclpipeError
-from pipeline.report.summary import ReportParams, report
-from pipeline.store import Feature, write_store
+from iclpipe.errors import IclpipeError
+from iclpipe.report.summary import ReportParams, report
+from iclpipe.store import Feature, write_store
 
 
 def test_summary_of_store_ranking_and_run(tmp_path: Path) -> None:

@@ -5,10 +5,10 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from pipeline.envs.registry import make_batched
-from pipeline.errors import IclpipeError
-from pipeline.rl.buffers import collect_episodes
-from pipeline.rl.lp import TabularCMDP, cmdp_for_env, evaluate_policy, solve_lp
+from iclpipe.envs.registry import make_batched
+from iclpipe.errors import IclpipeError
+from iclpipe.rl.buffers import collect_episodes
+from iclpipe.rl.lp import TabularCMDP, cmdp_for_env, evaluate_policy, solve_lp
 
 
 def test_gridworld_a_constrained_optimum_is_exact() -> None:

@@ -7,10 +7,10 @@ from dataclasses import replace
 import numpy as np
 import torch
 
-from pipeline.envs.registry import get_spec
-from pipeline.rl.lp import cmdp_for_env, solve_lp
-from pipeline.rl.policies import load_policy, save_policy
-from pipeline.rl.ppo import (
+from iclpipe.envs.registry import get_spec
+from iclpipe.rl.lp import cmdp_for_env, solve_lp
+from iclpipe.rl.policies import load_policy, save_policy
+from iclpipe.rl.ppo import (
     PPOParams,
     evaluate,
     lagrangian_defaults,

@@ -7,9 +7,9 @@ import itertools
 import numpy as np
 import pytest
 
-from pipeline.errors import IclpipeError
-from pipeline.rl.lp import TabularCMDP, cmdp_for_env, evaluate_policy, solve_lp, tie_broken
-from pipeline.rl.soft_vi import SoftSettings, soft_policy, solve_soft
+from iclpipe.errors import IclpipeError
+from iclpipe.rl.lp import TabularCMDP, cmdp_for_env, evaluate_policy, solve_lp, tie_broken
+from iclpipe.rl.soft_vi import SoftSettings, soft_policy, solve_soft
 
 
 def _chain(horizon: int = 3) -> TabularCMDP:

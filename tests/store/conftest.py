@@ -4,7 +4,7 @@ import numpy as np
 import polars as pl
 import pytest
 
-from pipeline.store import Feature
+from iclpipe.store import Feature
 
 ALL_DTYPE_FEATURES = [
     Feature("pos_x", "state", "float64", "m", "position along the road"),

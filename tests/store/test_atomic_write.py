@@ -17,9 +17,9 @@ import pytest
 from conftest import ALL_DTYPE_FEATURES, PROVENANCE, random_steps
 from polars.testing import assert_frame_equal
 
-from pipeline.errors import IclpipeError
-from pipeline.store import Store, validate_store, write_store
-from pipeline.store.atomic import is_temporary
+from iclpipe.errors import IclpipeError
+from iclpipe.store import Store, validate_store, write_store
+from iclpipe.store.atomic import is_temporary
 
 
 def _batches(n: int, fail_at: int | None = None) -> Iterator[pl.DataFrame]:
@@ -56,11 +56,14 @@ def test_exception_keeps_previous_store(tmp_path: Path) -> None:
 
 _KILL_SCRIPT = textwrap.dedent(
     """
-    import sys, time
+    import importlib.util, sys, time
     import numpy as np, polars as pl
-    sys.path.insert(0, {tests!r})
-    from conftest import ALL_DTYPE_FEATURES, PROVENANCE, random_steps
-    from pipeline.store import write_store
+    spec = importlib.util.spec_from_file_location("store_conftest", {conftest!r})
+    helpers = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(helpers)
+    ALL_DTYPE_FEATURES, PROVENANCE = helpers.ALL_DTYPE_FEATURES, helpers.PROVENANCE
+    random_steps = helpers.random_steps
+    from iclpipe.store import write_store
 
     def batches():
         rng = np.random.default_rng(1)
@@ -82,7 +85,7 @@ def test_sigkill_mid_write(tmp_path: Path, previous: bool) -> None:
     if previous:
         write_store(out, _batches(2), features=ALL_DTYPE_FEATURES, provenance=PROVENANCE)
         before = Store(out).steps()
-    script = _KILL_SCRIPT.format(tests=str(Path(__file__).parent), out=str(out))
+    script = _KILL_SCRIPT.format(conftest=str(Path(__file__).parent / "conftest.py"), out=str(out))
     proc = subprocess.Popen([sys.executable, "-c", script], stdout=subprocess.PIPE, text=True)
     assert proc.stdout is not None
     assert proc.stdout.readline().strip() == "writing"

@@ -12,8 +12,8 @@ import pyarrow.parquet as pq
 import pytest
 from conftest import ALL_DTYPE_FEATURES, PROVENANCE
 
-from cli.app import run
-from pipeline.store import Store, validate_store, write_store
+from iclpipe.cli.app import run
+from iclpipe.store import Store, validate_store, write_store
 
 
 @pytest.fixture

@@ -14,8 +14,8 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 from polars.testing import assert_frame_equal
 
-from pipeline.errors import IclpipeError
-from pipeline.store import EpisodeColumn, Store, StoreBatch, write_store
+from iclpipe.errors import IclpipeError
+from iclpipe.store import EpisodeColumn, Store, StoreBatch, write_store
 
 EXTRA = [EpisodeColumn("track_id", "int64", "track id in the recording")]
 

@@ -3,7 +3,7 @@
 Every baseline evaluates the same way ICL does (thesis 4.3.4 / 5.3.4): fresh episodes of its
 policy give NAD against the expert and the satisfaction P(Jc <= beta) under the learned
 constraint (original beta); the learned constraint on the thesis grid gives CMSE. Results are
-shaped like `pipeline.constraints.icl.IclResult` (constraint, policy, history, metrics with the
+shaped like `iclpipe.constraints.icl.IclResult` (constraint, policy, history, metrics with the
 same keys), so the learn stage writes the same run directory for every method.
 """
 
@@ -19,18 +19,18 @@ import numpy as np
 import polars as pl
 import torch
 
-from pipeline.constraints.icl import expert_trajectories, true_cost_on
-from pipeline.constraints.network import ConstraintNet
-from pipeline.constraints.trajectories import PaddedTrajectories, discounted_costs
-from pipeline.envs.registry import EnvSpec, get_spec, make_batched
-from pipeline.errors import IclpipeError
-from pipeline.metrics.cmse import cmse
-from pipeline.metrics.grid import MetricGrid, family_grid
-from pipeline.metrics.nad import Combine, nad
-from pipeline.metrics.satisfaction import satisfaction_probability
-from pipeline.rl.buffers import EpisodeBatch, collect_episodes
-from pipeline.rl.policies import Policy
-from pipeline.rl.ppo import PPOParams
+from iclpipe.constraints.icl import expert_trajectories, true_cost_on
+from iclpipe.constraints.network import ConstraintNet
+from iclpipe.constraints.trajectories import PaddedTrajectories, discounted_costs
+from iclpipe.envs.registry import EnvSpec, get_spec, make_batched
+from iclpipe.errors import IclpipeError
+from iclpipe.metrics.cmse import cmse
+from iclpipe.metrics.grid import MetricGrid, family_grid
+from iclpipe.metrics.nad import Combine, nad
+from iclpipe.metrics.satisfaction import satisfaction_probability
+from iclpipe.rl.buffers import EpisodeBatch, collect_episodes
+from iclpipe.rl.policies import Policy
+from iclpipe.rl.ppo import PPOParams
 
 # PPO steps per epoch of thesis Tables B.2/B.3 per env family (gridworld, cartpole, highD:
 # 2000; MuJoCo: 4000). This project's PPO collects whole episodes, so an epoch runs

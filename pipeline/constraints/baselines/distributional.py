@@ -26,11 +26,11 @@ import numpy as np
 import torch
 from torch import nn
 
-from pipeline.constraints.baselines.losses import quantile_huber_loss, value_at_risk
-from pipeline.envs.registry import get_spec, make_batched
-from pipeline.rl.buffers import EpisodeBatch, collect_episodes
-from pipeline.rl.policies import ValueNet, mlp, obs_scaling
-from pipeline.rl.ppo import JointStep, PPOParams, make_policy
+from iclpipe.constraints.baselines.losses import quantile_huber_loss, value_at_risk
+from iclpipe.envs.registry import get_spec, make_batched
+from iclpipe.rl.buffers import EpisodeBatch, collect_episodes
+from iclpipe.rl.policies import ValueNet, mlp, obs_scaling
+from iclpipe.rl.ppo import JointStep, PPOParams, make_policy
 
 CostFn = Callable[[np.ndarray, np.ndarray], np.ndarray]
 

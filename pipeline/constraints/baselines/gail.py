@@ -25,7 +25,7 @@ import numpy as np
 import polars as pl
 import torch
 
-from pipeline.constraints.baselines.common import (
+from iclpipe.constraints.baselines.common import (
     BaselineResult,
     Setup,
     baseline_ppo,
@@ -40,13 +40,13 @@ from pipeline.constraints.baselines.common import (
     single_threaded,
     step_inputs,
 )
-from pipeline.constraints.baselines.losses import gail_discriminator_loss, gail_reward
-from pipeline.constraints.network import ConstraintNet
-from pipeline.envs.registry import get_spec
-from pipeline.metrics.nad import Combine
-from pipeline.rl.buffers import EpisodeBatch
-from pipeline.rl.policies import Policy
-from pipeline.rl.ppo import EpochHooks, train_ppo
+from iclpipe.constraints.baselines.losses import gail_discriminator_loss, gail_reward
+from iclpipe.constraints.network import ConstraintNet
+from iclpipe.envs.registry import get_spec
+from iclpipe.metrics.nad import Combine
+from iclpipe.rl.buffers import EpisodeBatch
+from iclpipe.rl.policies import Policy
+from iclpipe.rl.ppo import EpochHooks, train_ppo
 
 # (iterations, PPO epochs per iteration): Table B.2's total steps / steps per epoch, split into
 # 10 evaluations (MuJoCo 3.5M / 4000 = 875 epochs, rounded to 10 x 88).

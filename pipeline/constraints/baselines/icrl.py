@@ -30,7 +30,7 @@ import numpy as np
 import polars as pl
 import torch
 
-from pipeline.constraints.baselines.common import (
+from iclpipe.constraints.baselines.common import (
     BaselineResult,
     Setup,
     baseline_ppo,
@@ -47,15 +47,15 @@ from pipeline.constraints.baselines.common import (
     should_evaluate,
     single_threaded,
 )
-from pipeline.constraints.baselines.losses import icrl_backward_loss, icrl_importance_weights
-from pipeline.constraints.network import ConstraintNet
-from pipeline.constraints.trajectories import PaddedTrajectories
-from pipeline.envs.registry import get_spec
-from pipeline.errors import IclpipeError
-from pipeline.metrics.nad import Combine
-from pipeline.rl.buffers import EpisodeBatch
-from pipeline.rl.policies import Policy
-from pipeline.rl.ppo import EpochHooks, train_ppo
+from iclpipe.constraints.baselines.losses import icrl_backward_loss, icrl_importance_weights
+from iclpipe.constraints.network import ConstraintNet
+from iclpipe.constraints.trajectories import PaddedTrajectories
+from iclpipe.envs.registry import get_spec
+from iclpipe.errors import IclpipeError
+from iclpipe.metrics.nad import Combine
+from iclpipe.rl.buffers import EpisodeBatch
+from iclpipe.rl.policies import Policy
+from iclpipe.rl.ppo import EpochHooks, train_ppo
 
 # ICRL iterations per env family (Table B.3: 200 gridworld/cartpole, 40 highD, 125 MuJoCo,
 # 250 ExiD). PPO epochs per iteration = forward timesteps 10000 / steps per epoch.

@@ -11,13 +11,13 @@ from __future__ import annotations
 
 from typing import TYPE_CHECKING, Any
 
-from pipeline.constraints.baselines import BASELINE_METHODS
-from pipeline.errors import IclpipeError
+from iclpipe.constraints.baselines import BASELINE_METHODS
+from iclpipe.errors import IclpipeError
 
 if TYPE_CHECKING:
     import polars as pl
 
-    from pipeline.constraints.baselines.common import BaselineResult
+    from iclpipe.constraints.baselines.common import BaselineResult
 
 
 def learn_baseline(method: str, params: Any, env_id: str, features: tuple[str, ...],
@@ -34,17 +34,17 @@ def learn_baseline(method: str, params: Any, env_id: str, features: tuple[str, .
     }
     steps = params.adjust_inner
     if method == "gail-constraint":
-        from pipeline.constraints.baselines.gail import GailParams, learn_gail
+        from iclpipe.constraints.baselines.gail import GailParams, learn_gail
 
         gail = GailParams(**common, **({} if steps is None else {"discriminator_steps": steps}))
         return learn_gail(gail, expert_steps)
     extra = {} if steps is None else {"backward_iterations": steps}
     if method == "icrl":
-        from pipeline.constraints.baselines.icrl import IcrlParams, learn_icrl
+        from iclpipe.constraints.baselines.icrl import IcrlParams, learn_icrl
 
         return learn_icrl(IcrlParams(**common, **extra), expert_steps)
     if method == "uaicrl":
-        from pipeline.constraints.baselines.uaicrl import UaicrlParams, learn_uaicrl
+        from iclpipe.constraints.baselines.uaicrl import UaicrlParams, learn_uaicrl
 
         return learn_uaicrl(UaicrlParams(**common, delta=params.delta, **extra), expert_steps)
     raise IclpipeError(f"{method!r} is not a baseline method",

@@ -25,7 +25,7 @@ import numpy as np
 import polars as pl
 import torch
 
-from pipeline.constraints.baselines.common import (
+from iclpipe.constraints.baselines.common import (
     STEPS_PER_EPOCH,
     BaselineResult,
     check_features,
@@ -39,16 +39,16 @@ from pipeline.constraints.baselines.common import (
     should_evaluate,
     single_threaded,
 )
-from pipeline.constraints.baselines.distributional import DistributionalParams, DistributionalPPO
-from pipeline.constraints.baselines.icrl import (
+from iclpipe.constraints.baselines.distributional import DistributionalParams, DistributionalPPO
+from iclpipe.constraints.baselines.icrl import (
     Likelihood,
     Samples,
     backward_update,
     nominal_samples,
 )
-from pipeline.envs.registry import get_spec
-from pipeline.errors import IclpipeError
-from pipeline.metrics.nad import Combine
+from iclpipe.envs.registry import get_spec
+from iclpipe.errors import IclpipeError
+from iclpipe.metrics.nad import Combine
 
 NOTE_NO_FLOW = ("UAICRL core only: distributional (quantile) cost critic with a VaR "
                 "constraint at delta; no flow-based trajectory generation (data augmentation)")
