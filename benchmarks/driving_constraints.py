@@ -125,10 +125,22 @@ def _highd_store(
     store = work / tag
     if not store.exists():
         raw = work / f"{tag}_raw"
-        free = HighDSynthParams(recordings=2, vehicles=150, seed=seed, time_gap=time_gap,
-                                flow=2.0, lane_changes=lane_changes)
-        at20 = replace(free, recordings=1, first_recording=3, truck_speed=(20.0, 0.5),
-                       trucks_in_every_lane=True, lane_changes=False)
+        free = HighDSynthParams(
+            recordings=2,
+            vehicles=150,
+            seed=seed,
+            time_gap=time_gap,
+            flow=2.0,
+            lane_changes=lane_changes,
+        )
+        at20 = replace(
+            free,
+            recordings=1,
+            first_recording=3,
+            truck_speed=(20.0, 0.5),
+            trucks_in_every_lane=True,
+            lane_changes=False,
+        )
         at30 = replace(at20, first_recording=4, truck_speed=(30.0, 0.5), car_speed=(40.0, 3.0))
         parts = {"free": [free], "mixed": [free, at20], "platoons": [at20, at30]}[traffic]
         if len(parts) == 1:
@@ -184,7 +196,11 @@ def _s(x: float | None, unit: str = " s") -> str:
 
 
 def check_highd(
-    work: Path, time_gap: float, seed: int, budget: dict[str, Any], traffic: str,
+    work: Path,
+    time_gap: float,
+    seed: int,
+    budget: dict[str, Any],
+    traffic: str,
     lane_changes: bool,
 ) -> tuple[bool, dict[str, Any]]:
     store = _highd_store(work, time_gap, DATA_SEED, traffic, lane_changes)
@@ -287,8 +303,13 @@ def check_selection_with_icl(
     expert, nominal, _ = _selection_stores(work, time_gap, seed, rl_epochs, reuse=True)
     out: dict[str, Any] = {}
     common = dict(
-        expert=str(expert), nominal=str(nominal), with_icl=True, env="HighDCarFollowing",
-        seed=seed, icl_iterations=icl["iterations"], icl_rl_epochs=icl["rl_epochs"],
+        expert=str(expert),
+        nominal=str(nominal),
+        with_icl=True,
+        env="HighDCarFollowing",
+        seed=seed,
+        icl_iterations=icl["iterations"],
+        icl_rl_epochs=icl["rl_epochs"],
         icl_episodes=icl["episodes"],
     )
     for name, extra in (
@@ -300,18 +321,30 @@ def check_selection_with_icl(
         seconds = time.perf_counter() - t0
         rounds = max(d["round"] for d in result["details"]["features"].values())
         if name == "highd_s":
-            print(f"[HighD-S KS2ST with ICL] {_ranked(result)}; {rounds} rounds, {seconds:.0f} s "
-                  "(thesis: speed, acc., gap, x, y)", flush=True)
+            print(
+                f"[HighD-S KS2ST with ICL] {_ranked(result)}; {rounds} rounds, {seconds:.0f} s "
+                "(thesis: speed, acc., gap, x, y)",
+                flush=True,
+            )
         else:
             n = len(Store(expert).feature_names(("state", "action")))
-            capped = len(result["ranking"]) < n and len(result["selected"]) == len(result["ranking"])
-            print(f"[HighD KS2ST with ICL, alpha 0.01] selected {len(result['selected'])}/"
-                  f"{n}{' (stopped by --icl-limit)' if capped else ''}: "
-                  f"{', '.join(result['selected'])}; order {_ranked(result)}; {rounds} "
-                  f"rounds, {seconds:.0f} s (thesis Table 6.11: 7/16, gap, a_t+1, y, speed, x, "
-                  "gap-parsed, a_t)", flush=True)
-        out[name] = {"ranking": result["ranking"], "selected": result["selected"],
-                     "rounds": rounds, "seconds": round(seconds, 1)}
+            capped = len(result["ranking"]) < n and len(result["selected"]) == len(
+                result["ranking"]
+            )
+            print(
+                f"[HighD KS2ST with ICL, alpha 0.01] selected {len(result['selected'])}/"
+                f"{n}{' (stopped by --icl-limit)' if capped else ''}: "
+                f"{', '.join(result['selected'])}; order {_ranked(result)}; {rounds} "
+                f"rounds, {seconds:.0f} s (thesis Table 6.11: 7/16, gap, a_t+1, y, speed, x, "
+                "gap-parsed, a_t)",
+                flush=True,
+            )
+        out[name] = {
+            "ranking": result["ranking"],
+            "selected": result["selected"],
+            "rounds": rounds,
+            "seconds": round(seconds, 1),
+        }
     return out
 
 
@@ -342,7 +375,11 @@ def check_highd_s(
 
 
 def run_ipcl(
-    work: Path, time_gap: float, seed: int, budget: dict[str, Any], traffic: str,
+    work: Path,
+    time_gap: float,
+    seed: int,
+    budget: dict[str, Any],
+    traffic: str,
     lane_changes: bool,
 ) -> dict[str, Any]:
     store = _highd_store(work, time_gap, DATA_SEED, traffic, lane_changes)
@@ -373,12 +410,16 @@ def main() -> int:
     parser.add_argument("--time-gap", type=float, default=1.5)
     parser.add_argument("--seed", type=int, default=1)
     parser.add_argument(
-        "--traffic", choices=TRAFFIC, default=TRAFFIC[0],
+        "--traffic",
+        choices=TRAFFIC,
+        default=TRAFFIC[0],
         help="checks 1 and 4's store: platoons held at 20 and 30 m/s without lane changes "
         "(default), mixed (two free-flowing recordings and the 20 m/s platoons) or free",
     )
     parser.add_argument(
-        "--lane-changes", action=argparse.BooleanOptionalAction, default=True,
+        "--lane-changes",
+        action=argparse.BooleanOptionalAction,
+        default=True,
         help="mixed and free traffic: let the free-flowing recordings' drivers change lanes "
         "(MOBIL)",
     )
@@ -409,7 +450,11 @@ def main() -> int:
     passed: dict[str, bool] = {}
     if "highd" not in skip:
         passed["highd_time_gap"], results["highd"] = check_highd(
-            args.work, args.time_gap, args.seed, budget["highd"], args.traffic,
+            args.work,
+            args.time_gap,
+            args.seed,
+            budget["highd"],
+            args.traffic,
             args.lane_changes,
         )
     if "exid" not in skip:
@@ -419,14 +464,22 @@ def main() -> int:
             args.work, args.time_gap, args.seed, args.nominal_epochs
         )
     if args.with_icl_selection:
-        icl = {"iterations": args.icl_iterations, "rl_epochs": args.icl_rl_epochs,
-               "episodes": args.icl_episodes, "limit": args.icl_limit}
+        icl = {
+            "iterations": args.icl_iterations,
+            "rl_epochs": args.icl_rl_epochs,
+            "episodes": args.icl_episodes,
+            "limit": args.icl_limit,
+        }
         results["selection_with_icl"] = check_selection_with_icl(
             args.work, args.time_gap, args.seed, args.nominal_epochs, icl
         )
     if args.with_ipcl:
         results["ipcl"] = run_ipcl(
-            args.work, args.time_gap, args.seed, budget["highd"], args.traffic,
+            args.work,
+            args.time_gap,
+            args.seed,
+            budget["highd"],
+            args.traffic,
             args.lane_changes,
         )
     (args.work / "summary.json").write_text(

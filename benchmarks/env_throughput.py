@@ -51,8 +51,10 @@ def main() -> None:
         start = time.perf_counter()
         sol = solve_lp(cmdp, 0.99)
         times.append(time.perf_counter() - start)
-    print(f"LP GridworldA (beta 0.99): value {sol.value:.3f}, cost {sol.cost:.3f}, "
-          f"best of 3 {min(times):.3f} s (goal well under 1 s)")
+    print(
+        f"LP GridworldA (beta 0.99): value {sol.value:.3f}, cost {sol.cost:.3f}, "
+        f"best of 3 {min(times):.3f} s (goal well under 1 s)"
+    )
 
 
 if __name__ == "__main__":

@@ -47,8 +47,10 @@ def main(argv: list[str]) -> int:
     if not argv:
         print(__doc__)
         return 2
-    print("| run | beta | expert Jc true | expert Jc learned | P(Jc <= beta) true | "
-          "P(Jc <= beta) learned | learned 0.5 at | true step at |")
+    print(
+        "| run | beta | expert Jc true | expert Jc learned | P(Jc <= beta) true | "
+        "P(Jc <= beta) learned | learned 0.5 at | true step at |"
+    )
     print("|---|---|---|---|---|---|---|---|")
     for run in map(Path, argv):
         params = json.loads((run / "params.json").read_text())
@@ -56,8 +58,9 @@ def main(argv: list[str]) -> int:
         spec = get_spec(resolved["env_id"])
         features = tuple(resolved["features"])
         beta = float(resolved["beta"])
-        expert = icl_module.expert_trajectories(Store(Path(given["expert"])).steps(), features,
-                                                spec.id)
+        expert = icl_module.expert_trajectories(
+            Store(Path(given["expert"])).steps(), features, spec.id
+        )
         net = load_constraint(run / "constraint.safetensors")
         with torch.no_grad():
             learned = discounted_costs(net, expert, spec.discount).double().numpy()
@@ -77,8 +80,10 @@ def main(argv: list[str]) -> int:
                 true_at = "none" if step is None else f"{step:.2f}"
         t_mean = "–" if true_jc is None else f"{true_jc.mean():.2f}"
         t_sat = "–" if true_jc is None else f"{(true_jc <= beta).mean():.2f}"
-        print(f"| {run} | {beta:g} | {t_mean} | {learned.mean():.2f} | {t_sat} | "
-              f"{(learned <= beta).mean():.2f} | {learned_at} | {true_at} |")
+        print(
+            f"| {run} | {beta:g} | {t_mean} | {learned.mean():.2f} | {t_sat} | "
+            f"{(learned <= beta).mean():.2f} | {learned_at} | {true_at} |"
+        )
     return 0
 
 

@@ -75,11 +75,15 @@ def bench_ks(n: int, n_features: int) -> None:
     x, y = ks_data(rng, n, n_features)
     xs, ys = list(x), list(y)
     print(f"== KS2ST: {n_features} features x {n:,} expert x {n:,} nominal rows")
-    print("(times: wall / CPU of this process; the 1-thread ratio uses CPU time, which other "
-          "jobs on the machine disturb less)")
+    print(
+        "(times: wall / CPU of this process; the 1-thread ratio uses CPU time, which other "
+        "jobs on the machine disturb less)"
+    )
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", RuntimeWarning)
-        ref, w_ref, c_ref = _timed(lambda: [scipy.stats.ks_2samp(a, b) for a, b in zip(xs, ys, strict=True)])
+        ref, w_ref, c_ref = _timed(
+            lambda: [scipy.stats.ks_2samp(a, b) for a, b in zip(xs, ys, strict=True)]
+        )
     ours, w_one, c_one = _timed(lambda: ks_2samp_many(xs, ys, workers=1))
     workers = default_workers()
     ours_par, w_par, _ = _timed(lambda: ks_2samp_many(xs, ys, workers=workers))
@@ -87,22 +91,34 @@ def bench_ks(n: int, n_features: int) -> None:
     d_stat = max(abs(a.statistic - float(b.statistic)) for a, b in zip(ours, ref, strict=True))
     d_p = max(abs(a.p_value - float(b.pvalue)) for a, b in zip(ours, ref, strict=True))
     rel_p = max(
-        abs(a.p_value - float(b.pvalue)) / float(b.pvalue) for a, b in zip(ours, ref, strict=True) if b.pvalue > 0
+        abs(a.p_value - float(b.pvalue)) / float(b.pvalue)
+        for a, b in zip(ours, ref, strict=True)
+        if b.pvalue > 0
     )
     en = np.round(n * n / (2.0 * n))
     stats_ = np.array([float(r.statistic) for r in ref])
     _, w_sf, c_sf = _timed(lambda: [scipy.stats.kstwo.sf(s, en) for s in stats_])
     _, w_vsf, c_vsf = _timed(lambda: kstwo_sf(stats_, en))
     print(f"scipy.stats.ks_2samp loop         {w_ref:7.2f} s / {c_ref:7.2f} s")
-    print(f"iclpipe ks_2samp_many, 1 thread   {w_one:7.2f} s / {c_one:7.2f} s   ratio {c_ref / c_one:5.1f}x (CPU)")
-    print(f"iclpipe ks_2samp_many, {workers} threads  {w_par:7.2f} s (wall)        "
-          f"ratio {w_ref / w_par:5.1f}x (wall vs the loop's wall)")
-    print(f"  p-values alone: scipy kstwo.sf per feature {w_sf:.2f} s / {c_sf:.2f} s, iclpipe kstwo_sf "
-          f"(one vectorized pass) {w_vsf:.3f} s / {c_vsf:.3f} s, ratio {c_sf / max(c_vsf, 1e-9):.0f}x (CPU)")
-    print(f"  statistics alone (loop minus its kstwo.sf): scipy {c_ref - c_sf:.2f} s vs iclpipe "
-          f"{c_one - c_vsf:.2f} s CPU, ratio {(c_ref - c_sf) / max(c_one - c_vsf, 1e-9):.1f}x")
-    print(f"max |statistic - scipy| = {d_stat:.3g}   max |p-value - scipy| = {d_p:.3g}   "
-          f"max relative p-value difference = {rel_p:.3g}")
+    print(
+        f"iclpipe ks_2samp_many, 1 thread   {w_one:7.2f} s / {c_one:7.2f} s   ratio {c_ref / c_one:5.1f}x (CPU)"
+    )
+    print(
+        f"iclpipe ks_2samp_many, {workers} threads  {w_par:7.2f} s (wall)        "
+        f"ratio {w_ref / w_par:5.1f}x (wall vs the loop's wall)"
+    )
+    print(
+        f"  p-values alone: scipy kstwo.sf per feature {w_sf:.2f} s / {c_sf:.2f} s, iclpipe kstwo_sf "
+        f"(one vectorized pass) {w_vsf:.3f} s / {c_vsf:.3f} s, ratio {c_sf / max(c_vsf, 1e-9):.0f}x (CPU)"
+    )
+    print(
+        f"  statistics alone (loop minus its kstwo.sf): scipy {c_ref - c_sf:.2f} s vs iclpipe "
+        f"{c_one - c_vsf:.2f} s CPU, ratio {(c_ref - c_sf) / max(c_one - c_vsf, 1e-9):.1f}x"
+    )
+    print(
+        f"max |statistic - scipy| = {d_stat:.3g}   max |p-value - scipy| = {d_p:.3g}   "
+        f"max relative p-value difference = {rel_p:.3g}"
+    )
 
 
 def mi_data(rng: np.random.Generator, n: int, n_features: int) -> tuple[np.ndarray, np.ndarray]:
@@ -119,7 +135,13 @@ def mi_data(rng: np.random.Generator, n: int, n_features: int) -> tuple[np.ndarr
 def _reference(method: str) -> Callable[..., Any]:
     from skfeature.function.information_theoretical_based import CIFE, CMIM, DISR, JMI, MRMR
 
-    return {"cife": CIFE.cife, "disr": DISR.disr, "cmim": CMIM.cmim, "mrmr": MRMR.mrmr, "jmi": JMI.jmi}[method]
+    return {
+        "cife": CIFE.cife,
+        "disr": DISR.disr,
+        "cmim": CMIM.cmim,
+        "mrmr": MRMR.mrmr,
+        "jmi": JMI.jmi,
+    }[method]
 
 
 def first_violation(terms: MiTerms, method: str, order: list[int]) -> str | None:
@@ -161,7 +183,8 @@ def bench_mi(n: int, n_features: int) -> None:
         else:
             bad = first_violation(terms, method, ref_order)
             verdict = (
-                f"orders differ; reference result breaks the formula: {bad}" if bad
+                f"orders differ; reference result breaks the formula: {bad}"
+                if bad
                 else "orders differ at a near-tie; both satisfy the formula"
             )
         print(f"{method:6s} {t_ref:9.2f}s {t_ours:8.3f}s {t_ref / t_ours:7.0f}x  {verdict}")
@@ -170,11 +193,15 @@ def bench_mi(n: int, n_features: int) -> None:
             from skfeature.function.information_theoretical_based import LCSI
 
             kw = {"cife": {"beta": 1, "gamma": 1}, "mrmr": {"gamma": 0}, "jmi": {}}[method]
-            engine = [int(v) for v in LCSI.lcsi(X, y, mode="index", n_selected_features=n_features, **kw)]
+            engine = [
+                int(v) for v in LCSI.lcsi(X, y, mode="index", n_selected_features=n_features, **kw)
+            ]
             bad = first_violation(terms, method, engine)
             same = "same as iclpipe" if engine == ranking.order else "differs from iclpipe"
-            print(f"{'':6s} reference LCSI pick order (mode='index' inside): {same}; "
-                  + (f"breaks the formula: {bad}" if bad else "satisfies the formula"))
+            print(
+                f"{'':6s} reference LCSI pick order (mode='index' inside): {same}; "
+                + (f"breaks the formula: {bad}" if bad else "satisfies the formula")
+            )
     print(f"iclpipe order ({n_features} features) satisfies each criterion's formula at every pick")
 
 

@@ -36,8 +36,7 @@ def _general_init(original: Callable[..., None]) -> Callable[..., None]:
 
 
 def main(argv: list[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(description=__doc__,
-                                 formatter_class=argparse.RawTextHelpFormatter)
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawTextHelpFormatter)
     ap.add_argument("--points", type=int, default=20_000)
     ap.add_argument("--epochs", type=int, default=2)
     ap.add_argument("--repeats", type=int, default=3)
@@ -45,24 +44,36 @@ def main(argv: list[str] | None = None) -> int:
     torch.set_num_threads(1)
     rng = np.random.default_rng(0)
     # Two modes, like an expert's x that mostly runs one way: a density the flow must shape.
-    points = np.concatenate([rng.normal(2.0, 1.0, args.points * 3 // 4),
-                             rng.normal(-0.5, 0.2, args.points - args.points * 3 // 4)])
+    points = np.concatenate(
+        [
+            rng.normal(2.0, 1.0, args.points * 3 // 4),
+            rng.normal(-0.5, 0.2, args.points - args.points * 3 // 4),
+        ]
+    )
     times: dict[str, list[float]] = {"current": [], "reference": []}
     nll: dict[str, np.ndarray] = {}
     for _ in range(args.repeats):
         for name in ("reference", "current"):
-            patch = (mock.patch.object(flow_module.AffineCoupling, "__init__",
-                                       _general_init(flow_module.AffineCoupling.__init__))
-                     if name == "reference" else contextlib.nullcontext())
+            patch = (
+                mock.patch.object(
+                    flow_module.AffineCoupling,
+                    "__init__",
+                    _general_init(flow_module.AffineCoupling.__init__),
+                )
+                if name == "reference"
+                else contextlib.nullcontext()
+            )
             with patch:
                 t0 = time.process_time()
                 density = flow_module.fit_flow(points, epochs=args.epochs, seed=1)
                 times[name].append(time.process_time() - t0)
                 nll[name] = density.nll(points)
     cur, ref = min(times["current"]), min(times["reference"])
-    print(f"1-D flow, {args.points} points x {args.epochs} epochs, batch 64 "
-          f"(best of {args.repeats}, CPU s): reference {ref:.2f}, current {cur:.2f}, "
-          f"ratio {ref / cur:.2f}")
+    print(
+        f"1-D flow, {args.points} points x {args.epochs} epochs, batch 64 "
+        f"(best of {args.repeats}, CPU s): reference {ref:.2f}, current {cur:.2f}, "
+        f"ratio {ref / cur:.2f}"
+    )
     print(f"identical NLLs: {bool(np.array_equal(nll['current'], nll['reference']))}")
     return 0
 

@@ -58,7 +58,9 @@ class TrueCost(torch.nn.Module):
         return torch.as_tensor(np.asarray(values, dtype=np.float32).reshape(-1))
 
 
-def _halves_nad(expert: PaddedTrajectories, spec: EnvSpec, combine: str, splits: int) -> list[float]:
+def _halves_nad(
+    expert: PaddedTrajectories, spec: EnvSpec, combine: str, splits: int
+) -> list[float]:
     grid = family_grid(spec.family)
     rng = np.random.default_rng(0)
     out = []
@@ -66,7 +68,7 @@ def _halves_nad(expert: PaddedTrajectories, spec: EnvSpec, combine: str, splits:
         order = rng.permutation(len(expert))
         half = len(expert) // 2
         a = expert.select(order[:half]).points()
-        b = expert.select(order[half:2 * half]).points()
+        b = expert.select(order[half : 2 * half]).points()
         out.append(nad(a, b, grid, combine))  # type: ignore[arg-type]
     return out
 
@@ -78,12 +80,20 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--expert", type=Path, required=True, help="the expert store of the tables")
     ap.add_argument("--seeds", type=int, default=3)
     ap.add_argument("--episodes", type=int, default=50, help="evaluation episodes per policy")
-    ap.add_argument("--nad-combine", choices=("sum", "mean"), default=None,
-                    help="CartPole's per-action combine (default: sum for ICL, mean for IPCL, "
-                         "as the tables)")
-    ap.add_argument("--set", action="append", default=[], metavar="KEY=JSON",
-                    help="override an IclParams field before it is resolved, e.g. "
-                         "--set rl_epochs=600 or --set 'rl_overrides=[[\"gae_lambda\", 0.97]]'")
+    ap.add_argument(
+        "--nad-combine",
+        choices=("sum", "mean"),
+        default=None,
+        help="CartPole's per-action combine (default: sum for ICL, mean for IPCL, as the tables)",
+    )
+    ap.add_argument(
+        "--set",
+        action="append",
+        default=[],
+        metavar="KEY=JSON",
+        help="override an IclParams field before it is resolved, e.g. "
+        "--set rl_epochs=600 or --set 'rl_overrides=[[\"gae_lambda\", 0.97]]'",
+    )
     args = ap.parse_args(argv)
     torch.set_num_threads(1)
     spec = get_spec(args.env)
@@ -101,10 +111,14 @@ def main(argv: list[str] | None = None) -> int:
     print(f"{spec.id} {args.method}: beta {beta}, NAD combine {combine}")
     print(f"| policy | NAD vs expert store | true mean Jc | true P(Jc <= {beta:g}) | CPU s |")
     print("|---|---|---|---|---|")
-    print(f"| expert store ({len(expert)} episodes) | 0 | {jc_expert.mean():.2f} | "
-          f"{satisfaction_probability(jc_expert, beta):.2f} | – |")
-    print(f"| half vs half of the store (10 splits) | {statistics.mean(halves):.2f} "
-          f"({min(halves):.2f}-{max(halves):.2f}) | – | – | – |")
+    print(
+        f"| expert store ({len(expert)} episodes) | 0 | {jc_expert.mean():.2f} | "
+        f"{satisfaction_probability(jc_expert, beta):.2f} | – |"
+    )
+    print(
+        f"| half vs half of the store (10 splits) | {statistics.mean(halves):.2f} "
+        f"({min(halves):.2f}-{max(halves):.2f}) | – | – | – |"
+    )
     ipcl = None
     overrides = {k: json.loads(v) for k, v in (item.split("=", 1) for item in args.set)}
     for key in ("rl_overrides", "env_kwargs"):  # JSON lists of pairs -> the tuples IclParams holds
@@ -120,27 +134,44 @@ def main(argv: list[str] | None = None) -> int:
     results = []
     for seed in range(1, args.seeds + 1):
         cpu0 = time.process_time()
-        policy, _, _, _ = ppo_policy(replace(params, seed=seed), spec, seed * 1000, beta,
-                                     spec.discount, true_net,  # type: ignore[arg-type]
-                                     columns, spec.true_cost, ipcl)
+        policy, _, _, _ = ppo_policy(
+            replace(params, seed=seed),
+            spec,
+            seed * 1000,
+            beta,
+            spec.discount,
+            true_net,  # type: ignore[arg-type]
+            columns,
+            spec.true_cost,
+            ipcl,
+        )
         venv = make_batched(spec.id, args.episodes, seed=10_000 + seed, autoreset_mode="Disabled")
         try:
-            batch = collect_episodes(venv, policy.act_fn(torch.Generator().manual_seed(seed)),
-                                     args.episodes, spec.horizon, seed=10_000 + seed)
+            batch = collect_episodes(
+                venv,
+                policy.act_fn(torch.Generator().manual_seed(seed)),
+                args.episodes,
+                spec.horizon,
+                seed=10_000 + seed,
+            )
         finally:
             venv.close()
         agent = icl_module.batch_inputs(batch, columns)
         jc = batch.discounted_sum(batch.per_step_cost(spec.true_cost), spec.discount)
-        score = nad(expert.points(), agent.points(), family_grid(spec.family),
-                    combine)  # type: ignore[arg-type]
+        score = nad(expert.points(), agent.points(), family_grid(spec.family), combine)  # type: ignore[arg-type]
         sat = satisfaction_probability(jc, beta)
         results.append((score, float(jc.mean()), sat))
-        print(f"| forward RL on the true cost, seed {seed} | {score:.2f} | {jc.mean():.2f} | "
-              f"{sat:.2f} | {time.process_time() - cpu0:.0f} |", flush=True)
+        print(
+            f"| forward RL on the true cost, seed {seed} | {score:.2f} | {jc.mean():.2f} | "
+            f"{sat:.2f} | {time.process_time() - cpu0:.0f} |",
+            flush=True,
+        )
     if results:
-        print(f"| mean over {len(results)} seeds | {statistics.mean(r[0] for r in results):.2f} | "
-              f"{statistics.mean(r[1] for r in results):.2f} | "
-              f"{statistics.mean(r[2] for r in results):.2f} | – |")
+        print(
+            f"| mean over {len(results)} seeds | {statistics.mean(r[0] for r in results):.2f} | "
+            f"{statistics.mean(r[1] for r in results):.2f} | "
+            f"{statistics.mean(r[2] for r in results):.2f} | – |"
+        )
     return 0
 
 

@@ -28,8 +28,13 @@ ROOT = Path(__file__).resolve().parents[1]
 def _reference(rev: str, folder: Path) -> ModuleType:
     """The ppo module of git revision `rev`, importing its own policies module."""
     for name in ("ppo", "policies"):
-        text = subprocess.run(["git", "show", f"{rev}:pipeline/rl/{name}.py"], cwd=ROOT,
-                              check=True, capture_output=True, text=True).stdout
+        text = subprocess.run(
+            ["git", "show", f"{rev}:pipeline/rl/{name}.py"],
+            cwd=ROOT,
+            check=True,
+            capture_output=True,
+            text=True,
+        ).stdout
         text = text.replace("from pipeline.rl.policies import", "from ref_policies import")
         text = text.replace("from pipeline.", "from iclpipe.")
         (folder / f"ref_{name}.py").write_text(text)
@@ -54,21 +59,24 @@ def _time(mod: Any, env: str, epochs: int, setting: str) -> tuple[float, dict[st
 
 
 def main(argv: list[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(description=__doc__,
-                                 formatter_class=argparse.RawTextHelpFormatter)
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawTextHelpFormatter)
     ap.add_argument("--env", default="iclpipe/GridworldA-v0")
     ap.add_argument("--epochs", type=int, default=20)
     ap.add_argument("--rounds", type=int, default=2)
-    ap.add_argument("--reference-rev", default=None,
-                    help="git revision whose pipeline/rl/ppo.py is the reference (none: skip)")
+    ap.add_argument(
+        "--reference-rev",
+        default=None,
+        help="git revision whose pipeline/rl/ppo.py is the reference (none: skip)",
+    )
     args = ap.parse_args(argv)
     from iclpipe.rl import ppo as current
 
     with tempfile.TemporaryDirectory() as tmp:
         versions: list[tuple[str, Any]] = [("current", current)]
         if args.reference_rev:
-            versions.insert(0, (f"ref {args.reference_rev[:10]}",
-                                _reference(args.reference_rev, Path(tmp))))
+            versions.insert(
+                0, (f"ref {args.reference_rev[:10]}", _reference(args.reference_rev, Path(tmp)))
+            )
         best: dict[tuple[str, str], float] = {}
         for _ in range(args.rounds):
             for name, mod in versions:
@@ -76,14 +84,19 @@ def main(argv: list[str] | None = None) -> int:
                     ms, last = _time(mod, args.env, args.epochs, setting)
                     key = (name, setting)
                     best[key] = min(best.get(key, float("inf")), ms)
-                    print(f"{name:16s} {setting:6s} {ms:7.1f} CPU ms/epoch  return "
-                          f"{last['mean_return']:.2f} cost {last['mean_cost']:.2f}", flush=True)
+                    print(
+                        f"{name:16s} {setting:6s} {ms:7.1f} CPU ms/epoch  return "
+                        f"{last['mean_return']:.2f} cost {last['mean_cost']:.2f}",
+                        flush=True,
+                    )
         if args.reference_rev:
             ref = versions[0][0]
             for setting in ("thesis", "fast"):
                 ratio = best[(ref, setting)] / best[("current", setting)]
-                print(f"{setting}: reference / current = {ratio:.2f}x "
-                      f"({best[(ref, setting)]:.0f} -> {best[('current', setting)]:.0f} ms)")
+                print(
+                    f"{setting}: reference / current = {ratio:.2f}x "
+                    f"({best[(ref, setting)]:.0f} -> {best[('current', setting)]:.0f} ms)"
+                )
     return 0
 
 

@@ -45,8 +45,9 @@ LossFn = Callable[[torch.Tensor, torch.Tensor, float], torch.Tensor]
 class LoopStep:
     """The distributional PPO's earlier optimizer step: for-loop Adam, clipping per group."""
 
-    def __init__(self, groups: list[tuple[list[torch.nn.Parameter], float]],
-                 max_norm: float) -> None:
+    def __init__(
+        self, groups: list[tuple[list[torch.nn.Parameter], float]], max_norm: float
+    ) -> None:
         self.groups = [params for params, _ in groups]
         self.opt = torch.optim.Adam([{"params": ps, "lr": lr} for ps, lr in groups])
         self.max_norm = max_norm
@@ -59,8 +60,9 @@ class LoopStep:
         self.opt.step()
 
 
-def pairwise_quantile_huber(pred: torch.Tensor, target: torch.Tensor, kappa: float = 1.0
-                            ) -> torch.Tensor:
+def pairwise_quantile_huber(
+    pred: torch.Tensor, target: torch.Tensor, kappa: float = 1.0
+) -> torch.Tensor:
     """The loss over the (B, N, M) pairs, as the fused Huber kernel computes it."""
     taus = quantile_levels(pred.shape[1]).to(pred.dtype)[None, :, None]
     p3 = pred[:, :, None].expand(-1, -1, target.shape[1])
@@ -83,8 +85,7 @@ def _loss_seconds(fn: LossFn, pred: torch.Tensor, target: torch.Tensor, calls: i
 
 
 def main(argv: list[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(description=__doc__,
-                                 formatter_class=argparse.RawTextHelpFormatter)
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawTextHelpFormatter)
     ap.add_argument("--repeats", type=int, default=3)
     ap.add_argument("--calls", type=int, default=200, help="loss calls per timing")
     ap.add_argument("--samples", type=int, default=6400, help="samples per update pass")
@@ -103,9 +104,15 @@ def main(argv: list[str] | None = None) -> int:
 
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
-        learner = distributional.DistributionalPPO(distributional.DistributionalParams(
-            env_id="iclpipe/HalfCheetahConstrained-v0", delta=0.5, beta=1.0,
-            episodes_per_epoch=1, update_epochs=1))
+        learner = distributional.DistributionalPPO(
+            distributional.DistributionalParams(
+                env_id="iclpipe/HalfCheetahConstrained-v0",
+                delta=0.5,
+                beta=1.0,
+                episodes_per_epoch=1,
+                update_epochs=1,
+            )
+        )
     n = args.samples
     rng = np.random.default_rng(0)
     obs = rng.normal(size=(n, learner.critic.obs_dim)).astype(np.float32)
@@ -119,10 +126,14 @@ def main(argv: list[str] | None = None) -> int:
     loss_t: dict[str, list[float]] = {"reference": [], "current": []}
     update_t: dict[str, list[float]] = {"reference": [], "current": []}
     fns: dict[str, LossFn] = {"reference": pairwise_quantile_huber, "current": quantile_huber_loss}
-    groups = [(list(learner.policy.parameters()), learner.p.lr),
-              ([*learner.value.parameters(), *learner.critic.parameters()], learner.p.value_lr)]
+    groups = [
+        (list(learner.policy.parameters()), learner.p.lr),
+        ([*learner.value.parameters(), *learner.critic.parameters()], learner.p.value_lr),
+    ]
     steps: dict[str, Callable[[torch.Tensor], None]] = {
-        "current": learner.step, "reference": LoopStep(groups, learner.p.max_grad_norm)}
+        "current": learner.step,
+        "reference": LoopStep(groups, learner.p.max_grad_norm),
+    }
     for _ in range(args.repeats):
         for name, fn in fns.items():
             loss_t[name].append(_loss_seconds(fn, pred, target, args.calls))
@@ -135,13 +146,19 @@ def main(argv: list[str] | None = None) -> int:
     minibatches = -(-n // learner.p.minibatch_size)
     lr, lc = min(loss_t["reference"]) * 1e3, min(loss_t["current"]) * 1e3
     ur, uc = (min(update_t[k]) * 1e3 / minibatches for k in ("reference", "current"))
-    print(f"quantile Huber loss, 64 x 100 atoms vs 100 targets, forward + backward "
-          f"(best of {args.repeats}, CPU ms per minibatch): reference {lr:.2f}, current {lc:.2f}, "
-          f"ratio {lr / lc:.2f}")
-    print(f"distributional PPO update, {n} samples in {minibatches} minibatches "
-          f"(CPU ms per minibatch): reference {ur:.2f}, current {uc:.2f}, ratio {ur / uc:.2f}")
-    print(f"largest |loss difference| {loss_diff:.2e} (loss {l_ref.item():.4f}), "
-          f"largest |gradient difference| {grad_diff:.2e}")
+    print(
+        f"quantile Huber loss, 64 x 100 atoms vs 100 targets, forward + backward "
+        f"(best of {args.repeats}, CPU ms per minibatch): reference {lr:.2f}, current {lc:.2f}, "
+        f"ratio {lr / lc:.2f}"
+    )
+    print(
+        f"distributional PPO update, {n} samples in {minibatches} minibatches "
+        f"(CPU ms per minibatch): reference {ur:.2f}, current {uc:.2f}, ratio {ur / uc:.2f}"
+    )
+    print(
+        f"largest |loss difference| {loss_diff:.2e} (loss {l_ref.item():.4f}), "
+        f"largest |gradient difference| {grad_diff:.2e}"
+    )
     return 0
 
 

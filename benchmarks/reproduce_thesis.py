@@ -45,6 +45,10 @@ class Cell:
     thesis: dict[str, float] = field(default_factory=dict)
     """Thesis means of cmse, nad, satisfaction (absent: the thesis reports none)."""
     expert_policy: str = "expert"
+    expert_solver: str = "auto"
+    """How the expert store is made (`iclpipe ingest rollouts --solver`): `soft` gives the
+    stochastic, entropy-regularised demonstrator the thesis trained with PPO; `lp` the exact
+    deterministic optimum."""
     expert_rl_epochs: int | None = None
     expert_episodes: int | None = None
     """Trajectories in the expert store (None: 100 on MuJoCo, as the thesis code, else 50)."""
@@ -52,87 +56,198 @@ class Cell:
 
 
 CELLS: tuple[Cell, ...] = (
-    Cell("icl-gridworld-a", "4.2/4.3", "iclpipe/GridworldA-v0", "icl", {"cmse": 0.08, "nad": 0.36}),
-    Cell("icl-gridworld-b", "4.2/4.3", "iclpipe/GridworldB-v0", "icl", {"cmse": 0.04, "nad": 1.26}),
+    Cell(
+        "icl-gridworld-a",
+        "4.2/4.3",
+        "iclpipe/GridworldA-v0",
+        "icl",
+        {"cmse": 0.08, "nad": 0.36},
+        expert_solver="soft",
+    ),
+    Cell(
+        "icl-gridworld-b",
+        "4.2/4.3",
+        "iclpipe/GridworldB-v0",
+        "icl",
+        {"cmse": 0.04, "nad": 1.26},
+        expert_solver="soft",
+    ),
     Cell("icl-cartpole-mr", "4.2/4.3", "iclpipe/CartPoleMR-v0", "icl", {"cmse": 0.02, "nad": 1.63}),
-    Cell("icl-cartpole-mid", "4.2/4.3", "iclpipe/CartPoleMid-v0", "icl",
-         {"cmse": 0.08, "nad": 3.04}),
-    Cell("icl-slip-0.1", "A.1/A.2", "iclpipe/GridworldASlip01-v0", "icl",
-         {"cmse": 0.02, "nad": 0.45}, expert_rl_epochs=300),
-    Cell("icl-slip-0.3", "A.1/A.2", "iclpipe/GridworldASlip03-v0", "icl",
-         {"cmse": 0.03, "nad": 1.13}, expert_rl_epochs=300),
-    Cell("icl-slip-0.5", "A.1/A.2", "iclpipe/GridworldASlip05-v0", "icl",
-         {"cmse": 0.08, "nad": 1.29}, expert_rl_epochs=300),
-    Cell("iclbd-gridworld", "5.2-5.4", "iclpipe/GridworldA-v0", "icl-beta-delta",
-         {"cmse": 0.08, "nad": 1.24, "satisfaction": 0.86}),
-    Cell("ipcl-gridworld", "5.2-5.4", "iclpipe/GridworldA-v0", "ipcl",
-         {"cmse": 0.07, "nad": 0.57, "satisfaction": 0.72}),
-    Cell("iclbd-cartpole", "5.2-5.4", "iclpipe/CartPole-v0", "icl-beta-delta",
-         {"cmse": 0.33, "nad": 4.86, "satisfaction": 0.95}),
-    Cell("ipcl-cartpole", "5.2-5.4", "iclpipe/CartPole-v0", "ipcl",
-         {"cmse": 0.17, "nad": 3.10, "satisfaction": 0.71}),
+    Cell(
+        "icl-cartpole-mid", "4.2/4.3", "iclpipe/CartPoleMid-v0", "icl", {"cmse": 0.08, "nad": 3.04}
+    ),
+    Cell(
+        "icl-slip-0.1",
+        "A.1/A.2",
+        "iclpipe/GridworldASlip01-v0",
+        "icl",
+        {"cmse": 0.02, "nad": 0.45},
+        expert_rl_epochs=300,
+    ),
+    Cell(
+        "icl-slip-0.3",
+        "A.1/A.2",
+        "iclpipe/GridworldASlip03-v0",
+        "icl",
+        {"cmse": 0.03, "nad": 1.13},
+        expert_rl_epochs=300,
+    ),
+    Cell(
+        "icl-slip-0.5",
+        "A.1/A.2",
+        "iclpipe/GridworldASlip05-v0",
+        "icl",
+        {"cmse": 0.08, "nad": 1.29},
+        expert_rl_epochs=300,
+    ),
+    Cell(
+        "iclbd-gridworld",
+        "5.2-5.4",
+        "iclpipe/GridworldA-v0",
+        "icl-beta-delta",
+        {"cmse": 0.08, "nad": 1.24, "satisfaction": 0.86},
+        expert_solver="soft",
+    ),
+    Cell(
+        "ipcl-gridworld",
+        "5.2-5.4",
+        "iclpipe/GridworldA-v0",
+        "ipcl",
+        {"cmse": 0.07, "nad": 0.57, "satisfaction": 0.72},
+        expert_solver="soft",
+    ),
+    Cell(
+        "iclbd-cartpole",
+        "5.2-5.4",
+        "iclpipe/CartPole-v0",
+        "icl-beta-delta",
+        {"cmse": 0.33, "nad": 4.86, "satisfaction": 0.95},
+    ),
+    Cell(
+        "ipcl-cartpole",
+        "5.2-5.4",
+        "iclpipe/CartPole-v0",
+        "ipcl",
+        {"cmse": 0.17, "nad": 3.10, "satisfaction": 0.71},
+    ),
     Cell("icl-ant", "4.4/4.5", "iclpipe/AntConstrained-v0", "icl", {"cmse": 0.07, "nad": 6.84}),
-    Cell("icl-halfcheetah", "4.4/4.5", "iclpipe/HalfCheetahConstrained-v0", "icl",
-         {"cmse": 0.05, "nad": 10.16}),
-    Cell("iclbd-ant", "5.2-5.4", "iclpipe/AntConstrainedIPCL-v0", "icl-beta-delta",
-         {"cmse": 0.02, "nad": 3.67, "satisfaction": 0.85}),
-    Cell("iclbd-halfcheetah", "5.2-5.4", "iclpipe/HalfCheetahConstrainedIPCL-v0", "icl-beta-delta",
-         {"cmse": 0.16, "nad": 7.33, "satisfaction": 0.72}),
+    Cell(
+        "icl-halfcheetah",
+        "4.4/4.5",
+        "iclpipe/HalfCheetahConstrained-v0",
+        "icl",
+        {"cmse": 0.05, "nad": 10.16},
+    ),
+    Cell(
+        "iclbd-ant",
+        "5.2-5.4",
+        "iclpipe/AntConstrainedIPCL-v0",
+        "icl-beta-delta",
+        {"cmse": 0.02, "nad": 3.67, "satisfaction": 0.85},
+    ),
+    Cell(
+        "iclbd-halfcheetah",
+        "5.2-5.4",
+        "iclpipe/HalfCheetahConstrainedIPCL-v0",
+        "icl-beta-delta",
+        {"cmse": 0.16, "nad": 7.33, "satisfaction": 0.72},
+    ),
     # IPCL on the robots with the code's expert weight alpha 1 and its shorter adjustment
     # (10 x 10 steps on Ant, 5 x 5 on HalfCheetah; thesis-code-notes.md section 3). On
     # HalfCheetah the indicator's smoothing is 25 = (beta / 3)^2, not the code's 0.1, whose
     # loss is flat over that robot's Jc range (docs/reproduction.md, IPCL HalfCheetah).
-    Cell("ipcl-ant", "5.2-5.4", "iclpipe/AntConstrainedIPCL-v0", "ipcl",
-         {"cmse": 0.13, "nad": 2.75, "satisfaction": 0.72},
-         params={"alpha": 1.0, "adjust_outer": 10, "adjust_inner": 10}),
-    Cell("ipcl-halfcheetah", "5.2-5.4", "iclpipe/HalfCheetahConstrainedIPCL-v0", "ipcl",
-         {"cmse": 0.08, "nad": 6.62, "satisfaction": 0.61},
-         params={"alpha": 1.0, "adjust_outer": 5, "adjust_inner": 5, "ipcl_eps": 25.0}),
+    Cell(
+        "ipcl-ant",
+        "5.2-5.4",
+        "iclpipe/AntConstrainedIPCL-v0",
+        "ipcl",
+        {"cmse": 0.13, "nad": 2.75, "satisfaction": 0.72},
+        params={"alpha": 1.0, "adjust_outer": 10, "adjust_inner": 10},
+    ),
+    Cell(
+        "ipcl-halfcheetah",
+        "5.2-5.4",
+        "iclpipe/HalfCheetahConstrainedIPCL-v0",
+        "ipcl",
+        {"cmse": 0.08, "nad": 6.62, "satisfaction": 0.61},
+        params={"alpha": 1.0, "adjust_outer": 5, "adjust_inner": 5, "ipcl_eps": 25.0},
+    ),
     # Baselines (issue 9): Tables 4.2-4.5 (GAIL-Constraint, ICRL) and 5.2-5.4 (UAICRL).
     *(
         Cell(f"{key}-{env_key}", table, f"iclpipe/{env}-v0", method, values)
         for key, method, table, rows in (
-            ("gail", "gail-constraint", "4.2-4.5", (
-                ("gridworld-a", "GridworldA", {"cmse": 0.31, "nad": 1.76}),
-                ("gridworld-b", "GridworldB", {"cmse": 0.25, "nad": 1.29}),
-                ("cartpole-mr", "CartPoleMR", {"cmse": 0.12, "nad": 1.80}),
-                ("cartpole-mid", "CartPoleMid", {"cmse": 0.25, "nad": 7.23}),
-                ("ant", "AntConstrained", {"cmse": 0.17, "nad": 8.02}),
-                ("halfcheetah", "HalfCheetahConstrained", {"cmse": 0.20, "nad": 14.38}),
-            )),
-            ("icrl", "icrl", "4.2-4.5", (
-                ("gridworld-a", "GridworldA", {"cmse": 0.11, "nad": 1.73}),
-                ("gridworld-b", "GridworldB", {"cmse": 0.21, "nad": 2.15}),
-                ("cartpole-mr", "CartPoleMR", {"cmse": 0.21, "nad": 12.32}),
-                ("cartpole-mid", "CartPoleMid", {"cmse": 0.27, "nad": 13.21}),
-                ("ant", "AntConstrained", {"cmse": 0.41, "nad": 9.50}),
-                ("halfcheetah", "HalfCheetahConstrained", {"cmse": 0.35, "nad": 7.50}),
-            )),
-            ("uaicrl", "uaicrl", "5.2-5.4", (
-                ("gridworld", "GridworldA", {"cmse": 0.37, "nad": 4.07, "satisfaction": 0.00}),
-                ("cartpole", "CartPole", {"cmse": 0.59, "nad": 3.04, "satisfaction": 1.00}),
-                ("ant", "AntConstrainedIPCL", {"cmse": 0.22, "nad": 3.20, "satisfaction": 0.00}),
-                ("halfcheetah", "HalfCheetahConstrainedIPCL",
-                 {"cmse": 0.31, "nad": 13.08, "satisfaction": 0.00}),
-            )),
+            (
+                "gail",
+                "gail-constraint",
+                "4.2-4.5",
+                (
+                    ("gridworld-a", "GridworldA", {"cmse": 0.31, "nad": 1.76}),
+                    ("gridworld-b", "GridworldB", {"cmse": 0.25, "nad": 1.29}),
+                    ("cartpole-mr", "CartPoleMR", {"cmse": 0.12, "nad": 1.80}),
+                    ("cartpole-mid", "CartPoleMid", {"cmse": 0.25, "nad": 7.23}),
+                    ("ant", "AntConstrained", {"cmse": 0.17, "nad": 8.02}),
+                    ("halfcheetah", "HalfCheetahConstrained", {"cmse": 0.20, "nad": 14.38}),
+                ),
+            ),
+            (
+                "icrl",
+                "icrl",
+                "4.2-4.5",
+                (
+                    ("gridworld-a", "GridworldA", {"cmse": 0.11, "nad": 1.73}),
+                    ("gridworld-b", "GridworldB", {"cmse": 0.21, "nad": 2.15}),
+                    ("cartpole-mr", "CartPoleMR", {"cmse": 0.21, "nad": 12.32}),
+                    ("cartpole-mid", "CartPoleMid", {"cmse": 0.27, "nad": 13.21}),
+                    ("ant", "AntConstrained", {"cmse": 0.41, "nad": 9.50}),
+                    ("halfcheetah", "HalfCheetahConstrained", {"cmse": 0.35, "nad": 7.50}),
+                ),
+            ),
+            (
+                "uaicrl",
+                "uaicrl",
+                "5.2-5.4",
+                (
+                    ("gridworld", "GridworldA", {"cmse": 0.37, "nad": 4.07, "satisfaction": 0.00}),
+                    ("cartpole", "CartPole", {"cmse": 0.59, "nad": 3.04, "satisfaction": 1.00}),
+                    (
+                        "ant",
+                        "AntConstrainedIPCL",
+                        {"cmse": 0.22, "nad": 3.20, "satisfaction": 0.00},
+                    ),
+                    (
+                        "halfcheetah",
+                        "HalfCheetahConstrainedIPCL",
+                        {"cmse": 0.31, "nad": 13.08, "satisfaction": 0.00},
+                    ),
+                ),
+            ),
         )
         for env_key, env, values in rows
     ),
     # Table 6.1: ICL's NAD with the x position as the only input vs with every state and action
     # feature, on the IPCL / feature-selection chapters' robots (no CMSE: the grid is over x).
     *(
-        Cell(f"icl61-{robot.lower()}-{inputs}", "6.1", f"iclpipe/{robot}ConstrainedIPCL-v0", "icl",
-             {"nad": nad}, params={"features": "all"} if inputs == "all" else {})
+        Cell(
+            f"icl61-{robot.lower()}-{inputs}",
+            "6.1",
+            f"iclpipe/{robot}ConstrainedIPCL-v0",
+            "icl",
+            {"nad": nad},
+            params={"features": "all"} if inputs == "all" else {},
+        )
         for robot, inputs, nad in (
-            ("HalfCheetah", "x", 3.43), ("HalfCheetah", "all", 5.20),
-            ("Ant", "x", 2.49), ("Ant", "all", 2.95),
+            ("HalfCheetah", "x", 3.43),
+            ("HalfCheetah", "all", 5.20),
+            ("Ant", "x", 2.49),
+            ("Ant", "all", 2.95),
         )
     ),
     Cell("icl-gridworld-o", "Fig. 5.2", "iclpipe/GridworldO-v0", "icl"),
     Cell("iclbd-gridworld-o", "Fig. 5.2", "iclpipe/GridworldO-v0", "icl-beta-delta"),
     Cell("ipcl-gridworld-o", "Fig. 5.2", "iclpipe/GridworldO-v0", "ipcl"),
 )
-METRICS = ("cmse", "nad", "satisfaction")
+METRICS = ("cmse", "cmse_skill", "iou", "nad", "satisfaction", "true_satisfaction")
+THESIS_METRICS = ("cmse", "nad", "satisfaction")
 
 
 def _expert(cell: Cell, work: Path) -> Path:
@@ -140,13 +255,21 @@ def _expert(cell: Cell, work: Path) -> Path:
     from iclpipe.ingest.rollouts import RolloutsParams, ingest_rollouts
 
     name = cell.env.split("/")[-1]
+    if cell.expert_solver != "auto":
+        name += f"-{cell.expert_solver}"
     path = work / "experts" / name
     if not path.exists():
         path.parent.mkdir(parents=True, exist_ok=True)
         mujoco = get_spec(cell.env).family == "mujoco"
         episodes = cell.expert_episodes or (100 if mujoco else 50)
-        params = RolloutsParams(env=cell.env, policy=cell.expert_policy, episodes=episodes,
-                                seed=0, rl_epochs=cell.expert_rl_epochs)
+        params = RolloutsParams(
+            env=cell.env,
+            policy=cell.expert_policy,
+            episodes=episodes,
+            seed=0,
+            rl_epochs=cell.expert_rl_epochs,
+            solver=cell.expert_solver,
+        )
         print(f"  making expert store {path} ...", flush=True)
         ingest_rollouts(params, path)
     return path
@@ -161,8 +284,7 @@ def _recorded(records: Path | None, cell: Cell, seed: int) -> dict[str, Any] | N
     if records is None or not _record_path(records, cell, seed).is_file():
         return None
     record = json.loads(_record_path(records, cell, seed).read_text())
-    return {**record["metrics"], "cpu_seconds": record["cpu_seconds"],
-            **_origin(record["lineage"])}
+    return {**record["metrics"], "cpu_seconds": record["cpu_seconds"], **_origin(record["lineage"])}
 
 
 def _grid_costs(cell: Cell, out: Path) -> dict[str, Any] | None:
@@ -184,24 +306,35 @@ def _grid_costs(cell: Cell, out: Path) -> dict[str, Any] | None:
         return None
     # The values CMSE compares: the same grid evaluation the metric makes.
     values = constraint_on_grid(net.numpy_fn(), grid).reshape(-1)
-    return {"grid": grid.name, "axes": list(grid.axis_names),
-            "points": [[float(v) for v in row] for row in grid.points()],
-            "values": [round(float(v), 6) for v in values]}
+    return {
+        "grid": grid.name,
+        "axes": list(grid.axis_names),
+        "points": [[float(v) for v in row] for row in grid.points()],
+        "values": [round(float(v), 6) for v in values],
+    }
 
 
-def _write_record(records: Path, cell: Cell, seed: int, out: Path,
-                  cpu_seconds: float | None) -> None:
+def _write_record(
+    records: Path, cell: Cell, seed: int, out: Path, cpu_seconds: float | None
+) -> None:
     """Keep a finished run's small files (metrics, resolved params, history, lineage) and its
     learned cost on the metric grid in one JSON under --records: run directories live in
     --work, which a new machine does not have, and the table and the figure must be rebuilt
     from what the repository holds."""
+
     def load(name: str) -> Any:
         return json.loads((out / name).read_text())
 
-    record = {"cell": cell.key, "seed": seed, "metrics": load("metrics.json"),
-              "cpu_seconds": cpu_seconds, "params": load("params.json"),
-              "history": load("history.json"), "lineage": load("lineage.json"),
-              "grid_costs": _grid_costs(cell, out)}
+    record = {
+        "cell": cell.key,
+        "seed": seed,
+        "metrics": load("metrics.json"),
+        "cpu_seconds": cpu_seconds,
+        "params": load("params.json"),
+        "history": load("history.json"),
+        "lineage": load("lineage.json"),
+        "grid_costs": _grid_costs(cell, out),
+    }
     _store_record(records, cell, seed, record)
 
 
@@ -226,8 +359,9 @@ def _add_grid_costs(records: Path, cell: Cell, seed: int, out: Path) -> None:
     _store_record(records, cell, seed, record)
 
 
-def _run(cell: Cell, seed: int, work: Path, overrides: dict[str, Any],
-         records: Path | None = None) -> dict[str, Any]:
+def _run(
+    cell: Cell, seed: int, work: Path, overrides: dict[str, Any], records: Path | None = None
+) -> dict[str, Any]:
     from iclpipe.constraints.learn_stage import LearnParams, learn
 
     out = work / "runs" / cell.key / f"seed{seed}"
@@ -252,8 +386,7 @@ def _run(cell: Cell, seed: int, work: Path, overrides: dict[str, Any],
         from iclpipe.envs.registry import get_spec
 
         given["features"] = get_spec(cell.env).feature_names
-    params = LearnParams(expert=str(expert), env=cell.env, method=cell.method, seed=seed,
-                         **given)
+    params = LearnParams(expert=str(expert), env=cell.env, method=cell.method, seed=seed, **given)
     # CPU seconds beside wall seconds: on a shared machine the wall time mostly measures the
     # other jobs; CPU time is what one dedicated core would need.
     cpu0 = time.process_time()
@@ -287,19 +420,28 @@ def _stat(values: list[float]) -> str:
 def _row(cell: Cell, runs: list[dict[str, Any]]) -> str:
     if not runs:
         cols = ["not run"] * len(METRICS)
-        return (f"| {cell.table} | {cell.key} | {cell.env.split('/')[-1]} | {cell.method} | "
-                + " | ".join(f"{c} [{_thesis(cell, m)}]" for c, m in zip(cols, METRICS,
-                                                                        strict=True))
-                + " | – | – | 0 |")
+        return (
+            f"| {cell.table} | {cell.key} | {cell.env.split('/')[-1]} | {cell.method} | "
+            + " | ".join(_beside_thesis(c, cell, m) for c, m in zip(cols, METRICS, strict=True))
+            + " | – | – | 0 |"
+        )
     cols = []
     for m in METRICS:
         vals = [float(r[m]) for r in runs if r.get(m) is not None]
-        cols.append(f"{_stat(vals)} [{_thesis(cell, m)}]")
+        cols.append(_beside_thesis(_stat(vals), cell, m))
     wall = [float(r["wall_seconds"]) for r in runs]
     cpu = [float(r["cpu_seconds"]) for r in runs if r.get("cpu_seconds") is not None]
-    return (f"| {cell.table} | {cell.key} | {cell.env.split('/')[-1]} | {cell.method} | "
-            + " | ".join(cols) + f" | {_stat(wall)} s | {_stat(cpu)} s | "
-            + f"{len(runs)} (seeds {','.join(str(r['seed']) for r in runs)}) |")
+    return (
+        f"| {cell.table} | {cell.key} | {cell.env.split('/')[-1]} | {cell.method} | "
+        + " | ".join(cols)
+        + f" | {_stat(wall)} s | {_stat(cpu)} s | "
+        + f"{len(runs)} (seeds {','.join(str(r['seed']) for r in runs)}) |"
+    )
+
+
+def _beside_thesis(value: str, cell: Cell, metric: str) -> str:
+    """A table value, with the thesis's in brackets for the metrics the thesis reports."""
+    return f"{value} [{_thesis(cell, metric)}]" if metric in THESIS_METRICS else value
 
 
 def _thesis(cell: Cell, metric: str) -> str:
@@ -314,24 +456,45 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--first-seed", type=int, default=1)
     ap.add_argument("--work", type=Path, default=Path("/tmp/iclpipe-repro"))
     ap.add_argument("--out", type=Path, default=ROOT / "docs" / "reproduction.md")
-    ap.add_argument("--set", action="append", default=[], metavar="KEY=JSON",
-                    help="override a LearnParams field for every run, e.g. --set iterations=5")
-    ap.add_argument("--records", default=None,
-                    help="folder where each finished run's metrics, params, history and lineage "
-                         "are kept as one JSON (commit them), and a run recorded there is not run "
-                         "again; default benchmarks/results/reproduction, or none with --set "
-                         "(a record holds the cell's own settings); 'none' turns it off")
-    ap.add_argument("--report-only", action="store_true",
-                    help="do not run anything: tabulate the finished runs under --work and "
-                         "in --records")
-    ap.add_argument("--interleave", action="store_true",
-                    help="run seed 1 of every selected cell first, then seed 2, ...")
-    ap.add_argument("--note", action="append", default=[],
-                    help="a line to add under the table (e.g. the commands that made the runs)")
-    ap.add_argument("--figure", type=Path, default=None,
-                    help="also draw every selected cell's learned cost over x (the MuJoCo "
-                         "cells: one panel per cell, each seed and their mean, the true cost "
-                         "dashed) into this PNG, from the records or run directories")
+    ap.add_argument(
+        "--set",
+        action="append",
+        default=[],
+        metavar="KEY=JSON",
+        help="override a LearnParams field for every run, e.g. --set iterations=5",
+    )
+    ap.add_argument(
+        "--records",
+        default=None,
+        help="folder where each finished run's metrics, params, history and lineage "
+        "are kept as one JSON (commit them), and a run recorded there is not run "
+        "again; default benchmarks/results/reproduction, or none with --set "
+        "(a record holds the cell's own settings); 'none' turns it off",
+    )
+    ap.add_argument(
+        "--report-only",
+        action="store_true",
+        help="do not run anything: tabulate the finished runs under --work and in --records",
+    )
+    ap.add_argument(
+        "--interleave",
+        action="store_true",
+        help="run seed 1 of every selected cell first, then seed 2, ...",
+    )
+    ap.add_argument(
+        "--note",
+        action="append",
+        default=[],
+        help="a line to add under the table (e.g. the commands that made the runs)",
+    )
+    ap.add_argument(
+        "--figure",
+        type=Path,
+        default=None,
+        help="also draw every selected cell's learned cost over x (the MuJoCo "
+        "cells: one panel per cell, each seed and their mean, the true cost "
+        "dashed) into this PNG, from the records or run directories",
+    )
     ap.add_argument("--list", action="store_true", help="list the cells and exit")
     args = ap.parse_args(argv)
     args.argv = list(sys.argv[1:] if argv is None else argv)
@@ -352,19 +515,28 @@ def main(argv: list[str] | None = None) -> int:
     else:
         order = [(c, seed) for c in chosen for seed in seeds]
     default_records = None if overrides else ROOT / "benchmarks" / "results" / "reproduction"
-    records = (default_records if args.records is None
-               else None if args.records == "none" else Path(args.records))
+    records = (
+        default_records
+        if args.records is None
+        else None
+        if args.records == "none"
+        else Path(args.records)
+    )
     for cell, seed in order:
-        done = ((args.work / "runs" / cell.key / f"seed{seed}" / "metrics.json").is_file()
-                or (records is not None and _record_path(records, cell, seed).is_file()))
+        done = (args.work / "runs" / cell.key / f"seed{seed}" / "metrics.json").is_file() or (
+            records is not None and _record_path(records, cell, seed).is_file()
+        )
         if args.report_only and not done:
             continue
         t0 = time.perf_counter()
         print(f"{cell.key} seed {seed} ...", flush=True)
         metrics = _run(cell, seed, args.work, overrides, records)
         results[cell.key].append(metrics)
-        print(f"  cmse {metrics['cmse']} nad {metrics['nad']} sat {metrics['satisfaction']} "
-              f"({time.perf_counter() - t0:.0f} s)", flush=True)
+        print(
+            f"  cmse {metrics['cmse']} nad {metrics['nad']} sat {metrics['satisfaction']} "
+            f"({time.perf_counter() - t0:.0f} s)",
+            flush=True,
+        )
         _write(args, keys, results)
     _write(args, keys, results)
     if args.figure is not None:
@@ -373,8 +545,7 @@ def main(argv: list[str] | None = None) -> int:
     return 0
 
 
-def _seed_costs(cell: Cell, seed: int, work: Path, records: Path | None
-                ) -> dict[str, Any] | None:
+def _seed_costs(cell: Cell, seed: int, work: Path, records: Path | None) -> dict[str, Any] | None:
     """One run's grid costs: from its record when it has them, else from its run directory."""
     if records is not None and _record_path(records, cell, seed).is_file():
         costs = json.loads(_record_path(records, cell, seed).read_text()).get("grid_costs")
@@ -384,8 +555,13 @@ def _seed_costs(cell: Cell, seed: int, work: Path, records: Path | None
     return _grid_costs(cell, out) if (out / "metrics.json").is_file() else None
 
 
-def _figure(path: Path, cells: list[Cell], results: dict[str, list[dict[str, Any]]],
-            work: Path, records: Path | None) -> None:
+def _figure(
+    path: Path,
+    cells: list[Cell],
+    results: dict[str, list[dict[str, Any]]],
+    work: Path,
+    records: Path | None,
+) -> None:
     """Figures 4.14 / 4.16 for every cell with a one-input grid: the learned cost over x of
     each seed, their mean, and the true cost."""
     import numpy as np
@@ -408,10 +584,20 @@ def _figure(path: Path, cells: list[Cell], results: dict[str, list[dict[str, Any
         seeds = len(curves)
         curves["mean"] = np.mean(list(curves.values()), axis=0)
         true_fn = get_spec(cell.env).cost_on_features
-        truth = (None if true_fn is None
-                 else np.asarray(true_fn(xs[:, None]), dtype=np.float64).reshape(-1))
-        panels.append((f"{cell.key}: {cell.method} on {cell.env.split('/')[-1]}, "
-                       f"{seeds} seed{'s' if seeds > 1 else ''}", xs, curves, truth))
+        truth = (
+            None
+            if true_fn is None
+            else np.asarray(true_fn(xs[:, None]), dtype=np.float64).reshape(-1)
+        )
+        panels.append(
+            (
+                f"{cell.key}: {cell.method} on {cell.env.split('/')[-1]}, "
+                f"{seeds} seed{'s' if seeds > 1 else ''}",
+                xs,
+                curves,
+                truth,
+            )
+        )
     if not panels:
         print(f"no cell with a one-input grid has finished runs; {path} not drawn")
         return
@@ -419,8 +605,9 @@ def _figure(path: Path, cells: list[Cell], results: dict[str, list[dict[str, Any
     print(f"figure: {path} ({len(panels)} cells)")
 
 
-def _write(args: argparse.Namespace, keys: list[str],
-           results: dict[str, list[dict[str, Any]]]) -> None:
+def _write(
+    args: argparse.Namespace, keys: list[str], results: dict[str, list[dict[str, Any]]]
+) -> None:
     from iclpipe.provenance import code_version
 
     lines = [
@@ -434,18 +621,26 @@ def _write(args: argparse.Namespace, keys: list[str],
         f"Machine: {platform.platform()}, {platform.processor() or platform.machine()}, "
         f"{_cpus()} CPU cores visible, torch single-threaded per run; code {code_version()}",
         "",
-        "| Table | Cell | Env | Method | CMSE [thesis] | NAD [thesis] | Satisfaction [thesis] "
-        "| Wall per run | CPU per run | Runs |",
-        "|---|---|---|---|---|---|---|---|---|---|",
+        "| Table | Cell | Env | Method | CMSE [thesis] | CMSE skill | IoU | NAD [thesis] "
+        "| Satisfaction [thesis] | True satisfaction | Wall per run | CPU per run | Runs |",
+        "|---|---|---|---|---|---|---|---|---|---|---|---|---|",
     ]
     for cell in CELLS:
         if cell.key in keys:
             lines.append(_row(cell, results.get(cell.key, [])))
-    made = sorted({(str(r.get("code_version")), str(r.get("host")))
-                   for runs in results.values() for r in runs if r.get("code_version")})
+    made = sorted(
+        {
+            (str(r.get("code_version")), str(r.get("host")))
+            for runs in results.values()
+            for r in runs
+            if r.get("code_version")
+        }
+    )
     if made:
-        lines += ["", "Runs made at code (host): "
-                  + ", ".join(f"{code} ({host})" for code, host in made)]
+        lines += [
+            "",
+            "Runs made at code (host): " + ", ".join(f"{code} ({host})" for code, host in made),
+        ]
     if args.note:
         lines += ["", *[f"- {n}" for n in args.note]]
     args.out.parent.mkdir(parents=True, exist_ok=True)

@@ -1,8 +1,9 @@
 """Entry point of the `iclpipe` console script.
 
 Command modules register themselves on the groups in `cli.groups`; this module imports them,
-adds the global options and turns `IclpipeError` into a two-part message with exit code 1
-(usage errors exit 2). Heavy libraries are imported inside commands so `--help` stays fast.
+adds the global options and turns `IclpipeError`, and an OSError on a named file (permission
+denied, disk full), into a two-part message with exit code 1 (usage errors exit 2). Heavy
+libraries are imported inside commands so `--help` stays fast.
 """
 
 from __future__ import annotations
@@ -19,7 +20,7 @@ import iclpipe.cli.commands  # noqa: F401 - registers every command on the group
 from iclpipe import __version__
 from iclpipe.cli.console import err
 from iclpipe.cli.groups import app
-from iclpipe.errors import IclpipeError
+from iclpipe.errors import IclpipeError, from_os_error
 
 _debug = False
 
@@ -55,11 +56,13 @@ def run(argv: list[str] | None = None) -> int:
     try:
         rv = app(args=args, prog_name="iclpipe", standalone_mode=False)
     except IclpipeError as e:
-        if _debug or "--debug" in args:
-            traceback.print_exc()
-        err.print(f"[bold red]error:[/bold red] {escape(e.what)}", soft_wrap=True)
-        err.print(f"[bold]what to do:[/bold] {escape(e.fix)}", soft_wrap=True)
-        return 1
+        return _report(e, args)
+    except OSError as e:
+        # An input that cannot be read or an output that cannot be written (permissions, a
+        # full or read-only disk) is the user's to fix: a two-part message, not a traceback.
+        if e.filename is None:
+            raise
+        return _report(from_os_error(e), args)
     except (typer.Exit, click.exceptions.Exit) as e:
         return int(e.exit_code)
     except (typer.Abort, click.exceptions.Abort):
@@ -78,6 +81,14 @@ def run(argv: list[str] | None = None) -> int:
             return code
         raise
     return int(rv) if isinstance(rv, int) else 0
+
+
+def _report(e: IclpipeError, args: list[str]) -> int:
+    if _debug or "--debug" in args:
+        traceback.print_exc()
+    err.print(f"[bold red]error:[/bold red] {escape(e.what)}", soft_wrap=True)
+    err.print(f"[bold]what to do:[/bold] {escape(e.fix)}", soft_wrap=True)
+    return 1
 
 
 def main() -> None:

@@ -12,7 +12,9 @@ from iclpipe.cli.groups import envs_app
 
 @envs_app.command("list")
 def list_cmd(
-    json_out: Annotated[bool, typer.Option("--json", help="Print one JSON object on stdout.")] = False,
+    json_out: Annotated[
+        bool, typer.Option("--json", help="Print one JSON object on stdout.")
+    ] = False,
 ) -> None:
     """List every environment id with its state/action features, true constraint, beta, delta."""
     from rich.table import Table
@@ -31,9 +33,13 @@ def list_cmd(
         if len(s.state_features) > 8:
             state = ", ".join(s.state_features[:6]) + f", ... ({len(s.state_features)} in all)"
         table.add_row(
-            s.id, state, ", ".join(s.action_features),
+            s.id,
+            state,
+            ", ".join(s.action_features),
             s.constraint_description or "none (learned only)",
-            f"{s.beta:g}", "-" if s.delta is None else f"{s.delta:g}", str(s.horizon),
+            f"{s.beta:g}",
+            "-" if s.delta is None else f"{s.delta:g}",
+            str(s.horizon),
         )
     err.print(table)
     for s in specs:

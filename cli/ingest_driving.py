@@ -10,17 +10,40 @@ import typer
 from iclpipe.cli.console import err, print_json
 from iclpipe.cli.groups import ingest_app, synth_app
 
-DataDir = Annotated[Path, typer.Argument(help="Folder holding the NN_tracks.csv, NN_tracksMeta.csv and NN_recordingMeta.csv files.")]
+# Not checked by click (readable=False): an unreadable folder gets the ingest's own two-part
+# message and exit code 1, like an unreadable file in it.
+DataDir = Annotated[
+    Path,
+    typer.Argument(
+        help="Folder holding the NN_tracks.csv, NN_tracksMeta.csv and NN_recordingMeta.csv files.",
+        readable=False,
+    ),
+]
 StoreOut = Annotated[Path, typer.Option("--out", help="Path of the trajectory store to write.")]
-Recordings = Annotated[str | None, typer.Option("--recordings", help="Recording ids, e.g. 1,3-5 (default: all in DATA_DIR).")]
+Recordings = Annotated[
+    str | None,
+    typer.Option("--recordings", help="Recording ids, e.g. 1,3-5 (default: all in DATA_DIR)."),
+]
 Jobs = Annotated[int, typer.Option("--jobs", min=1, help="Recordings converted in parallel.")]
 Force = Annotated[bool, typer.Option("--force", help="Replace an existing store.")]
-SkipBad = Annotated[bool, typer.Option("--skip-bad", help="Skip recordings with bad input and list them, instead of failing.")]
+SkipBad = Annotated[
+    bool,
+    typer.Option(
+        "--skip-bad", help="Skip recordings with bad input and list them, instead of failing."
+    ),
+]
 JsonOut = Annotated[bool, typer.Option("--json", help="Print one JSON object on stdout.")]
-SynthOut = Annotated[Path, typer.Option("--out", help="Folder to write the recordings into (must not exist unless --force).")]
+SynthOut = Annotated[
+    Path,
+    typer.Option(
+        "--out", help="Folder to write the recordings into (must not exist unless --force)."
+    ),
+]
 NRec = Annotated[int, typer.Option("--recordings", min=1, help="Number of recordings.")]
 Seed = Annotated[int, typer.Option("--seed", help="Random seed (same seed, same files).")]
-TimeGap = Annotated[float, typer.Option("--time-gap", min=0.1, help="IDM desired time gap T of the drivers (s).")]
+TimeGap = Annotated[
+    float, typer.Option("--time-gap", min=0.1, help="IDM desired time gap T of the drivers (s).")
+]
 
 
 def _report(kind: str, out: Path, info: Any, json_out: bool) -> None:
@@ -38,7 +61,9 @@ def _report(kind: str, out: Path, info: Any, json_out: bool) -> None:
         return
     err.print(f"[bold]{out}[/bold]: {info.episodes:,} episodes, {info.steps:,} steps from {kind}")
     for s in summary["skipped"]:
-        err.print(f"[yellow]skipped recording {s['recording']}[/yellow]: {s['reason']}", soft_wrap=True)
+        err.print(
+            f"[yellow]skipped recording {s['recording']}[/yellow]: {s['reason']}", soft_wrap=True
+        )
 
 
 @ingest_app.command("highd")
@@ -47,8 +72,12 @@ def ingest_highd_cmd(
     out: StoreOut,
     recordings: Recordings = None,
     jobs: Jobs = 1,
-    classes: Annotated[str, typer.Option("--classes", help="Vehicle classes to keep, e.g. car,truck.")] = "car,truck",
-    min_duration: Annotated[float, typer.Option("--min-duration", min=0.0, help="Drop tracks shorter than this (s).")] = 0.0,
+    classes: Annotated[
+        str, typer.Option("--classes", help="Vehicle classes to keep, e.g. car,truck.")
+    ] = "car,truck",
+    min_duration: Annotated[
+        float, typer.Option("--min-duration", min=0.0, help="Drop tracks shorter than this (s).")
+    ] = 0.0,
     force: Force = False,
     skip_bad: SkipBad = False,
     json_out: JsonOut = False,
@@ -73,7 +102,13 @@ def ingest_highd_cmd(
 def ingest_exid_cmd(
     data_dir: DataDir,
     out: StoreOut,
-    maps: Annotated[Path | None, typer.Option("--maps", help="Folder of Lanelet2 maps <locationId>_*.osm (default: DATA_DIR/maps/lanelet2 or DATA_DIR/../maps/lanelet2).")] = None,
+    maps: Annotated[
+        Path | None,
+        typer.Option(
+            "--maps",
+            help="Folder of Lanelet2 maps <locationId>_*.osm (default: DATA_DIR/maps/lanelet2 or DATA_DIR/../maps/lanelet2).",
+        ),
+    ] = None,
     recordings: Recordings = None,
     jobs: Jobs = 1,
     force: Force = False,
@@ -101,14 +136,18 @@ def _synth_report(summary: dict[str, Any], json_out: bool) -> None:
         return
     for r in summary["recordings"]:
         err.print(f"recording {r['id']:02d}: {r['tracks']} tracks, {r['rows']:,} rows")
-    err.print(f"[bold]{summary['out']}[/bold]: {len(summary['recordings'])} {summary['format']} recording(s)")
+    err.print(
+        f"[bold]{summary['out']}[/bold]: {len(summary['recordings'])} {summary['format']} recording(s)"
+    )
 
 
 @synth_app.command("highd")
 def synth_highd_cmd(
     out: SynthOut,
     recordings: NRec = 1,
-    vehicles: Annotated[int, typer.Option("--vehicles", min=1, help="Vehicles per recording.")] = 60,
+    vehicles: Annotated[
+        int, typer.Option("--vehicles", min=1, help="Vehicles per recording.")
+    ] = 60,
     seed: Seed = 0,
     time_gap: TimeGap = 1.5,
     first_recording: Annotated[
@@ -130,8 +169,10 @@ def synth_highd_cmd(
     ] = False,
     lane_changes: Annotated[
         bool,
-        typer.Option("--lane-changes/--no-lane-changes",
-                     help="--no-lane-changes: pure IDM platoons (nobody is cut in on)."),
+        typer.Option(
+            "--lane-changes/--no-lane-changes",
+            help="--no-lane-changes: pure IDM platoons (nobody is cut in on).",
+        ),
     ] = True,
     force: Force = False,
     json_out: JsonOut = False,
@@ -140,9 +181,15 @@ def synth_highd_cmd(
     from iclpipe.ingest.synthetic_highd import HighDSynthParams, synth_highd
 
     params = HighDSynthParams(
-        recordings=recordings, vehicles=vehicles, seed=seed, time_gap=time_gap,
-        first_recording=first_recording, flow=flow, trucks_in_every_lane=trucks_in_every_lane,
-        lane_changes=lane_changes, car_speed=car_speed or HighDSynthParams.car_speed,
+        recordings=recordings,
+        vehicles=vehicles,
+        seed=seed,
+        time_gap=time_gap,
+        first_recording=first_recording,
+        flow=flow,
+        trucks_in_every_lane=trucks_in_every_lane,
+        lane_changes=lane_changes,
+        car_speed=car_speed or HighDSynthParams.car_speed,
         truck_speed=truck_speed or HighDSynthParams.truck_speed,
     )
     _synth_report(synth_highd(params, out, force=force), json_out)
@@ -152,7 +199,9 @@ def synth_highd_cmd(
 def synth_exid_cmd(
     out: SynthOut,
     recordings: NRec = 1,
-    vehicles: Annotated[int, typer.Option("--vehicles", min=1, help="Vehicles per recording.")] = 40,
+    vehicles: Annotated[
+        int, typer.Option("--vehicles", min=1, help="Vehicles per recording.")
+    ] = 40,
     seed: Seed = 0,
     time_gap: TimeGap = 1.5,
     force: Force = False,

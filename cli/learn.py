@@ -25,7 +25,10 @@ def _features(text: str | None) -> tuple[str, ...] | None:
 
 
 def _print_metrics(metrics: dict[str, Any]) -> None:
+    """The run's metrics as a table, then the verdict in words (both on stderr)."""
     from rich.table import Table
+
+    from iclpipe.metrics.recovery import verdict_text
 
     table = Table(
         title=f"{metrics.get('method')} on {metrics.get('env')} (seed {metrics.get('seed')})"
@@ -34,10 +37,18 @@ def _print_metrics(metrics: dict[str, Any]) -> None:
     table.add_column("value", justify="right")
     for key in (
         "cmse",
+        "cmse_zero",
+        "cmse_one",
+        "cmse_skill",
+        "iou",
+        "precision",
+        "recall",
         "nad",
         "satisfaction",
+        "true_satisfaction",
         "expert_satisfaction",
         "mean_true_cost",
+        "true_mean_cost",
         "iterations",
         "wall_seconds",
     ):
@@ -49,6 +60,7 @@ def _print_metrics(metrics: dict[str, Any]) -> None:
             else (f"{value:.4f}" if isinstance(value, float) else str(value)),
         )
     err.print(table)
+    err.print(f"verdict: {verdict_text(metrics)}")
 
 
 @app.command("learn")
@@ -57,15 +69,20 @@ def learn_cmd(
     out: Annotated[Path, typer.Option("--out", help="Run directory to write.")],
     method: Annotated[
         str,
-        typer.Option("--method", help="icl | icl-beta-delta | ipcl | gail-constraint | icrl | uaicrl."),
+        typer.Option(
+            "--method", help="icl | icl-beta-delta | ipcl | gail-constraint | icrl | uaicrl."
+        ),
     ] = "icl",
     env: Annotated[
         str, typer.Option("--env", help="Environment id (iclpipe/GridworldA-v0 or GridworldA).")
     ] = "iclpipe/GridworldA-v0",
     beta: Annotated[
         float | None,
-        typer.Option("--beta", help="Constraint threshold (default: the env's; ipcl, "
-                     "icl-beta-delta and uaicrl: its IPCL chapter's beta)."),
+        typer.Option(
+            "--beta",
+            help="Constraint threshold (default: the env's; ipcl, "
+            "icl-beta-delta and uaicrl: its IPCL chapter's beta).",
+        ),
     ] = None,
     delta: Annotated[
         float | None,
@@ -80,7 +97,10 @@ def learn_cmd(
     ] = "product",
     features: Annotated[
         str | None,
-        typer.Option("--features", help="Constraint inputs, comma-separated, or 'all' for every state and action feature (default: the env's)."),
+        typer.Option(
+            "--features",
+            help="Constraint inputs, comma-separated, or 'all' for every state and action feature (default: the env's).",
+        ),
     ] = None,
     iterations: Annotated[
         int | None,
@@ -115,14 +135,19 @@ def learn_cmd(
         float | None,
         typer.Option(
             "--initial-cost",
-            help="ICL/IPCL: the constraint's value everywhere at the start [default: ICL "
-            "0.001 on highD, IPCL 0.02 on CartPole, else 0.5].",
+            help="ICL/IPCL: the constraint's value everywhere at the start (default: 0.01 on "
+            "gridworlds, ICL 0.001 on highD, IPCL 0.02 on CartPole, else 0.5).",
         ),
     ] = None,
     flow_epochs: Annotated[
-        int,
-        typer.Option("--flow-epochs", min=1, help="Epochs of the normalizing flow on the expert."),
-    ] = 20,
+        int | None,
+        typer.Option(
+            "--flow-epochs",
+            min=1,
+            help="Epochs of the normalizing flow on the expert (default: the env's, 20).",
+            show_default=False,
+        ),
+    ] = None,
     expert_episodes: Annotated[
         int | None,
         typer.Option(
@@ -164,7 +189,10 @@ def learn_cmd(
     err.print(f"learning with {method} on {env} (seed {seed}) ...")
     metrics = learn(params, out, force=force)
     if json_out:
+        from iclpipe.metrics.recovery import verdict_text
+
         print_json(metrics)
+        err.print(f"verdict: {verdict_text(metrics)}")
     else:
         _print_metrics(metrics)
         err.print(f"run directory: {out}  (figures in {out / 'figures'})")
@@ -177,7 +205,12 @@ def evaluate_cmd(
         bool, typer.Option("--json", help="Print the metrics as JSON on stdout.")
     ] = False,
 ) -> None:
-    """Show a run's metrics (CMSE, NAD, satisfaction, expert satisfaction)."""
+    """Show a run's metrics (CMSE and how it compares with trivial constraints, unsafe-set IoU,
+    NAD, satisfaction under the learned and the true constraint) and whether the constraint
+    was recovered. A run made before the recovery metrics were recorded gets them recomputed
+    from its constraint.safetensors and policy.safetensors (the run directory is not changed)."""
+    from iclpipe.constraints.learn_stage import recovery_of_run
+
     path = run / "metrics.json"
     if not path.is_file():
         raise IclpipeError(
@@ -190,7 +223,16 @@ def evaluate_cmd(
         raise IclpipeError(
             f"{path} is not valid JSON ({e})", "re-run `iclpipe learn` for this run"
         ) from None
+    metrics, recomputed = recovery_of_run(run, metrics)
+    if recomputed:
+        err.print(
+            "recovery metrics recomputed from constraint.safetensors and "
+            "policy.safetensors (this run predates them)"
+        )
     if json_out:
+        from iclpipe.metrics.recovery import verdict_text
+
         print_json(metrics)
+        err.print(f"verdict: {verdict_text(metrics)}")
     else:
         _print_metrics(metrics)

@@ -1,4 +1,4 @@
-"""`iclpipe store info|head|validate`."""
+"""`iclpipe store info|head|validate|gc`."""
 
 from __future__ import annotations
 
@@ -6,6 +6,7 @@ from pathlib import Path
 from typing import Annotated, Any
 
 import typer
+from rich.markup import escape
 from rich.table import Table
 
 from iclpipe.cli.console import err, print_json
@@ -39,7 +40,11 @@ def store_summary(path: Path) -> dict[str, Any]:
         "columns": {"reward": info.has_reward, "cost": info.has_cost},
         "episode_columns": [c.to_json() for c in info.episode_columns],
         "parts": info.parts,
+        "files": None
+        if info.files is None
+        else {rel: rec.to_json() for rel, rec in info.files.items()},
         "provenance": info.provenance,
+        "provenance_sha256": info.provenance_sha256,
     }
 
 
@@ -89,8 +94,7 @@ def head_cmd(
 
     from iclpipe.store import Store
 
-    s = Store(store)
-    df = (s.scan_episodes() if episodes else s.scan_steps()).head(n).collect()
+    df = Store(store).head(n, episodes=episodes)
     if json_out:
         print_json(df.to_dicts())
         return
@@ -101,35 +105,119 @@ def head_cmd(
 @store_app.command("validate")
 def validate_cmd(
     store: StorePath,
+    deep: Annotated[
+        bool,
+        typer.Option(
+            "--deep", help="Also hash every part file against the sha256 info.json records."
+        ),
+    ] = False,
     json_out: Annotated[
         bool, typer.Option("--json", help="Print failures as JSON on stdout.")
     ] = False,
 ) -> None:
-    """Check a store against every rule; exit 0 when valid, 1 when not."""
-    from iclpipe.store import RULES, validate_store
+    """Check a store against every rule; exit 0 when valid, 1 when not.
 
-    failures = validate_store(store)
+    Sizes, Parquet footers, episodes.parquet's and the provenance's hashes are always checked
+    (what every command runs when it opens a store), then every data page is decoded with its
+    checksum verified; --deep also hashes every part file.
+    """
+    from iclpipe.store import RULES, validate_report
+
+    report = validate_report(store, deep=deep)
+    failures = report.failures
     if json_out:
         print_json(
             {
                 "store": str(store),
-                "valid": not failures,
+                "valid": report.valid,
+                "deep": deep,
                 "failures": [f.to_json() for f in failures],
+                "warnings": [w.to_json() for w in report.warnings],
+                "skipped": sorted(report.skipped),
             }
         )
     else:
         failed = {f.rule for f in failures}
+        warned = {w.rule for w in report.warnings}
         for rule, text in RULES.items():
-            mark = "[red]FAIL[/red]" if rule in failed else "[green]ok[/green]  "
+            if rule in failed:
+                mark = "[red]FAIL[/red]"
+            elif rule in warned:
+                mark = "[yellow]warn[/yellow]"
+            elif rule in report.skipped:
+                mark = "[dim]skip[/dim]"
+            else:
+                mark = "[green]ok[/green]  "
             err.print(f"{mark} {rule:18s} {text}")
+        for w in report.warnings:
+            err.print(f"[yellow]{escape(str(w))}[/yellow]", highlight=False)
         for f in failures:
-            err.print(f"[red]{f}[/red]", markup=True, highlight=False)
+            err.print(f"[red]{escape(str(f))}[/red]", highlight=False)
+        if not deep and not failures:
+            err.print("part files were not hashed; `--deep` hashes them too")
         if failures:
+            files = sorted({f.file for f in failures})
             err.print(
-                f"[bold red]invalid:[/bold red] {len(failures)} failure(s); "
-                "re-create the store with `iclpipe ingest` or fix the named file"
+                f"[bold red]invalid:[/bold red] {len(failures)} failure(s) in "
+                f"{escape(', '.join(files))}; re-create the store with `iclpipe ingest` or "
+                "restore the named files from a copy"
             )
         else:
             err.print("[bold green]valid[/bold green]")
     if failures:
         raise typer.Exit(1)
+
+
+@store_app.command("gc")
+def gc_cmd(
+    path: Annotated[
+        Path,
+        typer.Argument(help="A folder of outputs (or a store); its leftovers and its own."),
+    ],
+    dry_run: Annotated[
+        bool, typer.Option("--dry-run", help="List the leftovers without removing them.")
+    ] = False,
+    json_out: Annotated[
+        bool, typer.Option("--json", help="Print the leftovers as JSON on stdout.")
+    ] = False,
+) -> None:
+    """Remove leftovers of failed or killed writes (.NAME.tmp-PID-TOKEN, .NAME.old-PID-TOKEN).
+
+    Only leftovers whose writer PID no longer runs are removed; those of a running writer are
+    listed and kept.
+    """
+    from iclpipe.store.gc import collect, find_leftovers
+
+    found = find_leftovers(path)
+    removed = collect(path, dry_run=dry_run)
+    gone = {f.path for f in removed}
+    if json_out:
+        print_json(
+            {
+                "path": str(path),
+                "dry_run": dry_run,
+                "leftovers": [
+                    {
+                        "path": str(f.path),
+                        "output": str(f.target),
+                        "pid": f.pid,
+                        "writer_running": f.running,
+                        "bytes": f.size,
+                        "removed": f.path in gone and not dry_run,
+                    }
+                    for f in found
+                ],
+            }
+        )
+        return
+    verb = "would remove" if dry_run else "removed"
+    for f in found:
+        if f.running:
+            state = f"kept: writer {f.pid} is running"
+        elif f.path in gone:
+            state = verb
+        else:
+            state = "could not be removed"
+        err.print(f"{escape(str(f.path))}  {f.size:,} bytes  ({state})", highlight=False)
+    total = sum(f.size for f in removed)
+    err.print(f"{verb} {len(removed)} leftover(s), {total:,} bytes", highlight=False)

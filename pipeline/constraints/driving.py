@@ -89,7 +89,7 @@ def fill_absent(family: str, steps: pl.DataFrame) -> pl.DataFrame:
     """Steps with absent values (nulls; highD: also vehicles beyond the env's sensing range)
     replaced by the env's "none ahead" observation values."""
     rules = _fill_rules(family)
-    needs = {"front_speed": ("speed", "lateral_velocity")}
+    needs: dict[str, tuple[str, ...]] = {"front_speed": ("speed", "lateral_velocity")}
     if family == "highd":
         needs = {name: (*needs.get(name, ()), "gap_front") for name in rules}
     exprs = []

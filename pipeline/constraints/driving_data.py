@@ -234,9 +234,9 @@ def driving_rollouts(params: DrivingRolloutsParams, out: Path, *, force: bool = 
     from iclpipe.envs.registry import get_spec, resolve_env_id
     from iclpipe.provenance import file_records
     from iclpipe.store import Feature, StoreBatch, write_store
+    from iclpipe.store.atomic import check_target, input_paths
 
-    if Path(out).exists() and not force:
-        raise IclpipeError(f"{out} already exists", "pass force / --force, or choose another out")
+    check_target(out, replace=force, kind="store", inputs=input_paths(params))
     spec = get_spec(resolve_env_id(params.env))
     if spec.family not in _RECORDED_ACTION:
         raise IclpipeError(

@@ -69,8 +69,13 @@ class InvertibleLinear(nn.Module):
 
 
 def _mlp(dim: int, hidden: int, activation: type[nn.Module]) -> nn.Sequential:
-    return nn.Sequential(nn.Linear(dim, hidden), activation(), nn.Linear(hidden, hidden),
-                         activation(), nn.Linear(hidden, dim))
+    return nn.Sequential(
+        nn.Linear(dim, hidden),
+        activation(),
+        nn.Linear(hidden, hidden),
+        activation(),
+        nn.Linear(hidden, dim),
+    )
 
 
 class AffineCoupling(nn.Module):
@@ -121,8 +126,13 @@ class AffineCoupling(nn.Module):
 class RealNVP(nn.Module):
     """x -> z through `n_blocks` x (ActNorm, InvertibleLinear, AffineCoupling); z ~ N(0, I)."""
 
-    def __init__(self, dim: int, n_blocks: int = 5, hidden: int = 64,
-                 generator: torch.Generator | None = None) -> None:
+    def __init__(
+        self,
+        dim: int,
+        n_blocks: int = 5,
+        hidden: int = 64,
+        generator: torch.Generator | None = None,
+    ) -> None:
         super().__init__()
         if dim < 1 or n_blocks < 1:
             raise ValueError(f"need dim >= 1 and n_blocks >= 1, got {dim}, {n_blocks}")
@@ -174,8 +184,9 @@ class FlowDensity:
     unchanged.
     """
 
-    def __init__(self, flow: RealNVP, low: np.ndarray, high: np.ndarray,
-                 losses: Sequence[float] = ()) -> None:
+    def __init__(
+        self, flow: RealNVP, low: np.ndarray, high: np.ndarray, losses: Sequence[float] = ()
+    ) -> None:
         self.flow = flow
         self.low = np.asarray(low, dtype=np.float64)
         self.high = np.asarray(high, dtype=np.float64)
@@ -189,8 +200,9 @@ class FlowDensity:
         if arr.shape[1] != len(self.low):
             raise ValueError(f"flow takes {len(self.low)} inputs, got shape {arr.shape}")
         span = self.high - self.low
-        scaled = np.where(span > 0, 2.0 * (arr - self.low) / np.where(span > 0, span, 1.0) - 1.0,
-                          arr - self.low)
+        scaled = np.where(
+            span > 0, 2.0 * (arr - self.low) / np.where(span > 0, span, 1.0) - 1.0, arr - self.low
+        )
         return torch.from_numpy(scaled.astype(np.float32))
 
     def nll(self, x: np.ndarray, batch_size: int = 65536) -> np.ndarray:
@@ -199,15 +211,32 @@ class FlowDensity:
         out = []
         with torch.no_grad():
             for start in range(0, scaled.shape[0], batch_size):
-                out.append(-self.flow.log_prob(scaled[start:start + batch_size]))
+                out.append(-self.flow.log_prob(scaled[start : start + batch_size]))
         if not out:
             return np.zeros(0, dtype=np.float64)
         return torch.cat(out).double().numpy()
 
 
-def fit_flow(points: np.ndarray, *, epochs: int = 20, batch_size: int = 64, lr: float = 5e-4,
-             n_blocks: int = 5, hidden: int = 64, seed: int = 0) -> FlowDensity:
-    """Train a RealNVP by maximum likelihood on `points` (n, dim): the expert's inputs."""
+def fit_flow(
+    points: np.ndarray,
+    *,
+    epochs: int = 20,
+    batch_size: int = 64,
+    lr: float = 5e-4,
+    n_blocks: int = 5,
+    hidden: int = 64,
+    seed: int = 0,
+    discrete: Sequence[bool] | None = None,
+) -> FlowDensity:
+    """Train a RealNVP by maximum likelihood on `points` (n, dim): the expert's inputs.
+
+    `discrete` marks integer-valued dimensions (gridworld cells, discrete actions). A density
+    on lattice points is degenerate, and a flow fitted to them directly spreads mass smoothly
+    over the cells between visited ones; so those dimensions are dequantized: each batch adds
+    uniform noise on (-0.5, 0.5), the flow models the cells as unit boxes, and a never-visited
+    cell gets a low density even when its neighbours are dense. NLLs are evaluated at the
+    integer values, the boxes' centres.
+    """
     arr = np.asarray(points, dtype=np.float64)
     if arr.ndim == 1:
         arr = arr[:, None]
@@ -215,11 +244,29 @@ def fit_flow(points: np.ndarray, *, epochs: int = 20, batch_size: int = 64, lr: 
         raise ValueError(f"need at least 2 points of shape (n, dim), got {arr.shape}")
     if not np.all(np.isfinite(arr)):
         raise ValueError("flow training points contain NaN or infinite values")
+    dims = arr.shape[1]
+    mask = np.zeros(dims, dtype=bool) if discrete is None else np.asarray(discrete, dtype=bool)
+    if mask.shape != (dims,):
+        raise ValueError(f"discrete needs one flag per dimension ({dims}), got {mask.shape}")
     generator = torch.Generator().manual_seed(seed)
-    flow = RealNVP(arr.shape[1], n_blocks=n_blocks, hidden=hidden, generator=generator)
-    density = FlowDensity(flow, arr.min(axis=0), arr.max(axis=0))
+    flow = RealNVP(dims, n_blocks=n_blocks, hidden=hidden, generator=generator)
+    margin = np.where(mask, 0.5, 0.0)
+    density = FlowDensity(flow, arr.min(axis=0) - margin, arr.max(axis=0) + margin)
     data = density.scale(arr)
-    flow.initialize(data)
+    # Noise of width one lattice step, in the scaled units of each dequantized dimension.
+    span = density.high - density.low
+    noise_scale = torch.from_numpy(
+        np.where(mask, 2.0 / np.where(span > 0, span, 1.0), 0.0).astype(np.float32)
+    )
+    dequantize = bool(mask.any())
+
+    def jitter(x: torch.Tensor) -> torch.Tensor:
+        if not dequantize:
+            return x
+        u = torch.rand(x.shape, generator=generator) - 0.5
+        return x + u * noise_scale
+
+    flow.initialize(jitter(data))
     # fused: one kernel over all ~80 small parameter tensors, about twice as fast on CPU.
     optimizer = torch.optim.Adam(flow.parameters(), lr=lr, fused=True)
     losses = []
@@ -228,7 +275,7 @@ def fit_flow(points: np.ndarray, *, epochs: int = 20, batch_size: int = 64, lr: 
         order = torch.randperm(n, generator=generator)
         total = 0.0
         for start in range(0, n, batch_size):
-            batch = data[order[start:start + batch_size]]
+            batch = jitter(data[order[start : start + batch_size]])
             loss = -flow.log_prob(batch).mean()
             optimizer.zero_grad()
             loss.backward()

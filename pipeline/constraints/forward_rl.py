@@ -28,35 +28,74 @@ if TYPE_CHECKING:
     from iclpipe.constraints.icl import IclParams
 
 
-def ppo_policy(p: IclParams, spec: EnvSpec, rl_seed: int, learning_beta: float, gamma: float,
-                constraint: ConstraintNet, columns: list[int],
-                cost_fn: Callable[[np.ndarray, np.ndarray], np.ndarray],
-                ipcl: IpclSettings | None) -> tuple[Policy, list[RolloutPolicy], float, float]:
+def ppo_policy(
+    p: IclParams,
+    spec: EnvSpec,
+    rl_seed: int,
+    learning_beta: float,
+    gamma: float,
+    constraint: ConstraintNet,
+    columns: list[int],
+    cost_fn: Callable[[np.ndarray, np.ndarray], np.ndarray],
+    ipcl: IpclSettings | None,
+) -> tuple[Policy, list[RolloutPolicy], float, float]:
     """A fresh policy by constrained PPO under the current constraint (PCRL for IPCL), its
     mixture snapshots, and the last epoch's mean learned cost and return."""
     assert p.rl_epochs is not None and p.snapshot_every is not None
     keep: dict[str, Any] = {"keep_best": p.keep_best, "keep_best_after": p.rl_epochs // 2}
     if p.rl_algorithm == "lagrangian":
-        rl_params = lagrangian_defaults(spec.id, seed=rl_seed, epochs=p.rl_epochs,
-                                        beta=learning_beta, snapshot_every=p.snapshot_every,
-                                        env_kwargs=p.env_kwargs)
+        rl_params = lagrangian_defaults(
+            spec.id,
+            seed=rl_seed,
+            epochs=p.rl_epochs,
+            beta=learning_beta,
+            snapshot_every=p.snapshot_every,
+            env_kwargs=p.env_kwargs,
+        )
     elif p.rl_preset == "fast":
         rl_params = penalty_fast_defaults(
-            spec.id, seed=rl_seed, epochs=p.rl_epochs, episodes_per_epoch=p.episodes_per_epoch,
-            beta=learning_beta, snapshot_every=p.snapshot_every, env_kwargs=p.env_kwargs, **keep)
+            spec.id,
+            seed=rl_seed,
+            epochs=p.rl_epochs,
+            episodes_per_epoch=p.episodes_per_epoch,
+            beta=learning_beta,
+            snapshot_every=p.snapshot_every,
+            env_kwargs=p.env_kwargs,
+            **keep,
+        )
     else:
-        rl_params = PPOParams(spec.id, algorithm="penalty", seed=rl_seed, epochs=p.rl_epochs,
-                              episodes_per_epoch=p.episodes_per_epoch, beta=learning_beta,
-                              snapshot_every=p.snapshot_every, env_kwargs=p.env_kwargs, **keep)
+        rl_params = PPOParams(
+            spec.id,
+            algorithm="penalty",
+            seed=rl_seed,
+            epochs=p.rl_epochs,
+            episodes_per_epoch=p.episodes_per_epoch,
+            beta=learning_beta,
+            snapshot_every=p.snapshot_every,
+            env_kwargs=p.env_kwargs,
+            **keep,
+        )
     if p.rl_overrides:
         rl_params = replace(rl_params, **dict(p.rl_overrides))
     hook = None
     if ipcl is not None:
         assert ipcl.delta is not None
-        hook = pcrl_hook(constraint, columns, learning_beta, ipcl.delta, gamma, ipcl,
-                         torch.Generator().manual_seed(rl_seed))
-        rl_params = replace(rl_params, buffer_until_beta=True, keep_best=True,
-                            keep_best_after=p.rl_epochs // 2, delta=ipcl.delta)
+        hook = pcrl_hook(
+            constraint,
+            columns,
+            learning_beta,
+            ipcl.delta,
+            gamma,
+            ipcl,
+            torch.Generator().manual_seed(rl_seed),
+        )
+        rl_params = replace(
+            rl_params,
+            buffer_until_beta=True,
+            keep_best=True,
+            keep_best_after=p.rl_epochs // 2,
+            delta=ipcl.delta,
+        )
     rl = train_ppo(rl_params, cost_fn, feasibility_loss=hook)
     snapshots: list[RolloutPolicy] = [s for _, s in rl.snapshots]
     if not rl.snapshots or rl.snapshots[-1][0] != p.rl_epochs:
@@ -72,8 +111,14 @@ def _learned_cmdp(spec: EnvSpec, constraint: ConstraintNet, columns: list[int]) 
     n_states, n_actions = cmdp.costs.shape
     cells = n_states - 1  # the last state is the absorbing end state (cost 0)
     rows, cols = np.divmod(np.arange(cells), 7)
-    grid = np.stack([np.repeat(rows, n_actions), np.repeat(cols, n_actions),
-                     np.tile(np.arange(n_actions), cells)], axis=1).astype(np.float32)
+    grid = np.stack(
+        [
+            np.repeat(rows, n_actions),
+            np.repeat(cols, n_actions),
+            np.tile(np.arange(n_actions), cells),
+        ],
+        axis=1,
+    ).astype(np.float32)
     with torch.no_grad():
         learned = constraint(torch.from_numpy(grid[:, columns])).double().numpy()
     costs = np.zeros((n_states, n_actions))
@@ -81,8 +126,9 @@ def _learned_cmdp(spec: EnvSpec, constraint: ConstraintNet, columns: list[int]) 
     return replace(cmdp, costs=costs)
 
 
-def lp_policy(spec: EnvSpec, constraint: ConstraintNet, columns: list[int],
-               beta: float) -> tuple[RolloutPolicy, float, float]:
+def lp_policy(
+    spec: EnvSpec, constraint: ConstraintNet, columns: list[int], beta: float
+) -> tuple[RolloutPolicy, float, float]:
     """The exact constrained-optimal gridworld policy under the learned cost (the LP of
     iclpipe.rl.lp with the expert's tie-breaking towards short, low-cost paths), with its
     exact expected learned cost and return."""
@@ -102,8 +148,31 @@ def lp_policy(spec: EnvSpec, constraint: ConstraintNet, columns: list[int],
     return TabularPolicy(solution.policy), float(cost), float(value)
 
 
-def soft_policy_under(spec: EnvSpec, constraint: ConstraintNet, columns: list[int], beta: float,
-                      temperature: float, step_penalty: float) -> tuple[RolloutPolicy, float, float]:
+def dp_policy(
+    spec: EnvSpec, constraint: ConstraintNet, columns: list[int], beta: float
+) -> tuple[RolloutPolicy, float, float]:
+    """The shortest-path gridworld policy whose learned cost from every start stays within
+    beta (iclpipe.rl.lagrangian_dp), or the least-cost one when none does; with its exact
+    expected learned cost and return. The forward step that uses every bit of slack the
+    learned constraint leaves, trajectory by trajectory."""
+    from iclpipe.rl.lagrangian_dp import solve_per_start
+    from iclpipe.rl.lp import evaluate_policy
+    from iclpipe.rl.policies import TabularPolicy
+
+    learned_cmdp = _learned_cmdp(spec, constraint, columns)
+    solution = solve_per_start(learned_cmdp, beta)
+    value, cost = evaluate_policy(learned_cmdp, solution.policy)
+    return TabularPolicy(solution.policy), float(cost), float(value)
+
+
+def soft_policy_under(
+    spec: EnvSpec,
+    constraint: ConstraintNet,
+    columns: list[int],
+    beta: float,
+    temperature: float,
+    step_penalty: float,
+) -> tuple[RolloutPolicy, float, float]:
     """The exact maximum-entropy gridworld policy under the learned cost with E[Jc] <= beta
     (iclpipe.rl.soft_vi), or the least-cost soft policy when none meets beta; with its exact
     expected learned cost and return. The forward step for a soft (stochastic) demonstrator."""

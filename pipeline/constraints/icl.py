@@ -33,7 +33,7 @@ import torch
 
 from iclpipe.constraints.driving_data import NOMINAL_PPO
 from iclpipe.constraints.flow import fit_flow
-from iclpipe.constraints.forward_rl import lp_policy, ppo_policy, soft_policy_under
+from iclpipe.constraints.forward_rl import dp_policy, lp_policy, ppo_policy, soft_policy_under
 from iclpipe.constraints.ipcl import IpclSettings
 from iclpipe.constraints.losses import (
     Hinge,
@@ -58,39 +58,103 @@ from iclpipe.rl.soft_vi import DEFAULT_STEP_PENALTY, DEFAULT_TEMPERATURE
 BetaDelta = Literal["off", "product", "log"]
 Adjustment = Literal["penalty", "lagrangian"]
 
-# Per env family, the thesis code's settings (thesis-code-notes.md section 2) ...
+# Per env family, the thesis code's settings (thesis Appendix B) ...
 THESIS_SETTINGS: dict[str, dict[str, Any]] = {
-    "gridworld": {"iterations": 10, "rl_epochs": 500, "snapshot_every": 250, "adjust": 20,
-                  "hinge": "per_trajectory", "rl_algorithm": "penalty"},
-    "cartpole": {"iterations": 10, "rl_epochs": 300, "snapshot_every": 150, "adjust": 20,
-                 "hinge": "mean", "rl_algorithm": "penalty"},
-    "mujoco": {"iterations": 5, "rl_epochs": 50, "snapshot_every": 50, "adjust": 25,
-               "hinge": "mean", "rl_algorithm": "lagrangian"},
-    "highway": {"iterations": 3, "rl_epochs": 50, "snapshot_every": 25, "adjust": 25,
-                "hinge": "mean", "rl_algorithm": "penalty"},
-    # The driving-data envs: highD as the code's highD runs, ExiD PPO-Lagrangian 5 x 50.
-    "highd": {"iterations": 3, "rl_epochs": 50, "snapshot_every": 25, "adjust": 25,
-              "hinge": "mean", "rl_algorithm": "penalty"},
-    "exid": {"iterations": 5, "rl_epochs": 50, "snapshot_every": 50, "adjust": 25,
-             "hinge": "mean", "rl_algorithm": "lagrangian"},
+    "gridworld": {
+        "iterations": 10,
+        "rl_epochs": 500,
+        "snapshot_every": 250,
+        "adjust": 20,
+        "hinge": "per_trajectory",
+        "rl_algorithm": "penalty",
+    },
+    "cartpole": {
+        "iterations": 10,
+        "rl_epochs": 300,
+        "snapshot_every": 150,
+        "adjust": 20,
+        "hinge": "mean",
+        "rl_algorithm": "penalty",
+    },
+    "mujoco": {
+        "iterations": 5,
+        "rl_epochs": 50,
+        "snapshot_every": 50,
+        "adjust": 25,
+        "hinge": "mean",
+        "rl_algorithm": "lagrangian",
+    },
+    "highway": {
+        "iterations": 3,
+        "rl_epochs": 50,
+        "snapshot_every": 25,
+        "adjust": 25,
+        "hinge": "mean",
+        "rl_algorithm": "penalty",
+    },
+    # The driving-data envs: highD as the code's highD runs, exiD PPO-Lagrangian 5 x 50.
+    "highd": {
+        "iterations": 3,
+        "rl_epochs": 50,
+        "snapshot_every": 25,
+        "adjust": 25,
+        "hinge": "mean",
+        "rl_algorithm": "penalty",
+    },
+    "exid": {
+        "iterations": 5,
+        "rl_epochs": 50,
+        "snapshot_every": 50,
+        "adjust": 25,
+        "hinge": "mean",
+        "rl_algorithm": "lagrangian",
+    },
 }
 for _family in THESIS_SETTINGS.values():
-    # The code's networks start at sigmoid(~0) = 0.5 everywhere.
-    _family.update(rl_preset="thesis", keep_best=False, mixture_cap=0.0, initial_cost=0.5)
+    # The code's networks start at sigmoid(~0) = 0.5 everywhere; its flow trains 20 epochs of
+    # minibatch 64 at Adam 5e-4 on the raw inputs.
+    _family.update(
+        rl_preset="thesis",
+        keep_best=False,
+        mixture_cap=0.0,
+        initial_cost=0.5,
+        flow_epochs=20,
+        flow_batch_size=64,
+        flow_lr=5e-4,
+        flow_dequantize=False,
+        constraint_lr=5e-4,
+        fresh_optimizer=False,
+    )
 
-# ... and this project's defaults, tuned to meet the thesis's numbers within the time limits
-# (IclParams' docstring says what departs and why).
+# ... and this project's defaults (IclParams' docstring says what departs and why).
 TUNED_SETTINGS: dict[str, dict[str, Any]] = {
-    "gridworld": {**THESIS_SETTINGS["gridworld"], "rl_algorithm": "lp", "rl_preset": "fast",
-                  "rl_epochs": 150, "snapshot_every": 75, "keep_best": True,
-                  "mixture_cap": 1.0},
-    # CartPole runs the code's settings: 10 x 300 epochs fit the 15-minute limit, and the
-    # mixture cap that helps the gridworlds ruins CartPole (IclParams' docstring).
+    "gridworld": {
+        **THESIS_SETTINGS["gridworld"],
+        "rl_algorithm": "dp",
+        "rl_preset": "fast",
+        "rl_epochs": 150,
+        "snapshot_every": 75,
+        "keep_best": True,
+        "mixture_cap": 1.2,
+        "initial_cost": 0.01,
+        "flow_epochs": 20,
+        "flow_batch_size": 256,
+        "flow_lr": 3e-3,
+        "flow_dequantize": True,
+        "constraint_lr": 5e-3,
+        "fresh_optimizer": True,
+    },
     "cartpole": dict(THESIS_SETTINGS["cartpole"]),
     "mujoco": dict(THESIS_SETTINGS["mujoco"]),
     "highway": dict(THESIS_SETTINGS["highway"]),
-    "highd": {**THESIS_SETTINGS["highd"], "iterations": 6, "rl_epochs": 30, "snapshot_every": 15,
-              "rl_overrides": tuple(NOMINAL_PPO.items()), "initial_cost": 1e-3},
+    "highd": {
+        **THESIS_SETTINGS["highd"],
+        "iterations": 6,
+        "rl_epochs": 30,
+        "snapshot_every": 15,
+        "rl_overrides": tuple(NOMINAL_PPO.items()),
+        "initial_cost": 1e-3,
+    },
     "exid": dict(THESIS_SETTINGS["exid"]),
 }
 
@@ -105,8 +169,9 @@ def effective_beta(beta: float, delta: float | None, variant: BetaDelta) -> floa
         return beta * (1.0 - delta)
     if variant == "log":
         return beta + math.log(1.0 - delta)
-    raise IclpipeError(f"beta_delta must be off, product or log, not {variant!r}",
-                       "pick one of off, product, log")
+    raise IclpipeError(
+        f"beta_delta must be off, product or log, not {variant!r}", "pick one of off, product, log"
+    )
 
 
 @dataclass(frozen=True)
@@ -120,80 +185,33 @@ class IclParams:
     the mixture snapshot period. adjust_outer x adjust_inner: constraint adjustment steps,
     each outer step on `mixture_trajectories` freshly drawn mixture trajectories. penalty:
     lambda of eq. 4.20. hinge: "per_trajectory" | "mean". eval_episodes: agent trajectories for
-    NAD / satisfaction (the thesis used as many as the expert had, 50). rl_overrides: extra
-    PPOParams fields as (name, value) pairs, applied last. initial_cost: the constraint net's
-    value everywhere at the start, in (0, 1) (the family's; IPCL runs use
-    IpclSettings.initial_cost instead).
+    NAD / satisfaction. rl_overrides: extra PPOParams fields as (name, value) pairs, applied
+    last. initial_cost: the constraint net's value everywhere at the start, in (0, 1).
+    flow_*: the expert density's training (flow_dequantize: model integer-valued inputs as
+    unit cells). fresh_optimizer: a new Adam state for each iteration's adjustment.
 
     settings: "thesis" resolves the None fields from THESIS_SETTINGS, the thesis code's
-    values (PPO-penalty with lambda 0 and per-trajectory projection at lr 2.5e-5, 500/300 PPO
-    epochs, snapshots every 250/150, 20 x 20 adjustment steps, no cap, no early stopping).
-    "tuned" (the default) uses TUNED_SETTINGS; every departure and why:
+    values. "tuned" (the default) uses TUNED_SETTINGS; where it departs, and why:
 
-    - rl_algorithm "lp" on gridworlds: the constrained-RL step is the exact CMDP LP
-      (iclpipe.rl.lp, HiGHS, ~0.3 s) under the learned cost, with the expert's tie-breaking
-      towards short low-cost paths; when the learned constraint admits no policy (the first,
-      untrained one costs ~0.5 per step) the least-cost policy. Why: ICL assumes the forward
-      step returns the constrained-optimal policy; 500 PPO epochs per iteration cost ~60 s
-      each on 2 loaded cores (10 iterations: 10+ min), and with fewer epochs PPO-penalty either
-      stays infeasible or collapses to a policy that never reaches the goal once the learned
-      constraint leaves only the expert's narrow path (beta 0.99 admits one unsafe step), which
-      then drives the next adjustment to mark most cells unsafe (CMSE 0.4-0.5, NAD 4-5 seen).
-      The mixture then holds one policy per iteration (snapshot_every is unused). IPCL on
-      gridworlds uses it too, with the expected-cost constraint E[Jc] <= beta: every start's
-      reward is the same goal reward, so the LP takes a path with Jc <= beta from every start
-      where one exists, which meets P(Jc <= beta) >= delta; PCRL with PPO (rl_algorithm
-      "penalty") left the agent crossing the unsafe row in all 10 iterations (GridworldA
-      seed 1: CMSE 0.19, NAD 0.81, satisfaction 0.38). Other families use PPO.
-    - mixture_cap 1.0 (gridworld): in the adjustment loss each mixture trajectory's
-      Jc is clamped at mixture_cap * beta, so its cost is raised only until it is infeasible.
-      Why: the unclamped -sum w Jc is unbounded, and 400 Adam steps per iteration keep pushing
-      costs up on cells the expert also uses (the per-trajectory hinge only stops the expert's
-      own Jc at beta), which the network generalizes to unvisited cells. GridworldA seed 1
-      with the LP: CMSE 0.07 -> 0.60 over 10 iterations uncapped, 0.099 capped at 1.5 beta,
-      0.082 at 1.2, 0.072 at 1.0 (NAD 0.54 / 0.12 / 0.16 / 0.12). 0 = no cap (the code).
-      IPCL's loss is capped the same way: its smooth indicator's gradient fades only slowly
-      above beta, and uncapped IPCL on GridworldA kept raising the cost on cells right of
-      the expert's path (seed 1: CMSE 0.067 at iteration 3, 0.211 at 10); capped at 1.0
-      beta, seeds 1-2 end at 0.072 and 0.075 (1.5 beta: 0.122, 0.091).
-      CartPole keeps the code's uncapped loss. Its hinge is on the expert's mean Jc, and the
-      expert and the agents share most of the track, so only the hinge lowers the cost where
-      the expert drives; capped, the mixture term stops raising the cost once the agents are
-      infeasible, before the expert's Jc reaches beta, and the safe side keeps a cost near
-      0.45. CartPoleMR seed 1 with the code's 10 x 300 epochs: CMSE 0.191 capped, 0.007
-      uncapped (0.188 -> 0.007 over the 10 iterations; seed 2 0.010).
-    - rl_preset "fast" (gridworld PPO runs): ppo.penalty_fast_defaults (reward penalty
-      0.2 on violating episodes, batched projection with a cost baseline at lr 3e-3, 4k FIFO
-      buffer), which converges in ~150 gridworld epochs instead of 500.
-    - CartPole: the code's settings (10 iterations x 300 PPO-penalty epochs, snapshots every
-      150, no cap, no early stopping): 604-886 s a CartPoleMR seed beside a second job
-      (CMSE 0.013 +- 0.009 over 5 seeds, docs/reproduction.md). The earlier
-      default, 5 x 100 epochs with the cap, the fast preset and keep_best, scored CMSE
-      0.172 +- 0.039 on CartPoleMR over 5 seeds.
-    - keep_best (gridworld PPO runs): return the best-return epoch's policy among those
-      (second half of training) whose rollouts met the constraint, as the IPCL code's early
-      stopping did.
-    - highD: PPO with driving_data.NOMINAL_PPO's settings (larger steps, 200 minibatches of
-      256, initial action std 0.3) and 6 iterations x 30 epochs (thesis 3 x 50). Why: at 25 Hz
-      one acceleration moves the return by ~0.1%, so the thesis's PPO settings left the agent
-      driving like the recorded drivers, and the learned cost collapsed to ~0 (cost at zero gap
-      2e-5, no time-gap boundary, synthetic T = 1.5 s). With these settings the first
-      iterations' agents exceed the drivers' speeds, the constraint first learns a speed limit,
-      and the later agents, held below it, close in on the vehicle ahead, which draws the gap
-      boundary (implied time gap at 30 m/s 1.29 s after 6 iterations; after 3 it had none).
-    - initial_cost 1e-3 on highD (the constraint's value everywhere before the first
-      adjustment; 0.5 elsewhere, the code's untrained net). Why: with beta 0.1 and gamma 0.99
-      the expert's discounted cost may hold about beta (1 - gamma) = 1e-3 per step; a net at
-      0.5 puts it near 50, the first adjustment's penalty term (loss ~650) then drives the
-      sigmoid to ~0 everywhere, and where the agent follows as closely as the drivers do,
-      the flat sigmoid never rises again (no boundary at 20 or 30 m/s, synthetic T = 1.5 s,
-      platoon store, seed 1). Started at 1e-3, seeds 1-4 put the boundary within 11% of T at
-      both 20 and 30 m/s (seed 5: none at 20 m/s), against none / 1.07 s and none / 1.26 s
-      from 0.5 (seeds 1 / 2, 20 m/s; docs/driving.md). The rule does not carry over to IPCL
-      (ipcl.IpclSettings): there 1e-3 left no highD boundary at delta 0.5 or 0.9.
-    - IPCL (ipcl.learn_ipcl) uses PPO with the PCRL hook wherever it uses PPO; its mixture
-      offset is 1e-3 as in the IPCL code, and the reparameterized actions reproduce the taken
-      ones (conditional Gumbel noise; see ipcl.conditional_gumbel_softmax).
+    - Gridworlds, forward step "dp" (iclpipe.rl.lagrangian_dp): the exact shortest path whose
+      learned cost stays within beta from every start. ICL learns a constraint from the
+      crossings its agents try, so the agent must use whatever slack the learned constraint
+      leaves (the occupancy LP instead prefers the cheapest path among equally rewarding ones,
+      never tries a cheap crossing, and leaves such cells unlearned).
+    - Gridworlds, flow on dequantized cells (20 epochs of 256 at 3e-3): the cells are
+      integer-valued, and a density on lattice points is degenerate (fit_flow's docstring).
+    - Gridworlds, adjustment: Adam at 5e-3 with a fresh state per iteration, a start at 0.01
+      and mixture costs clamped at 1.2 beta. The start keeps the first adjustment from driving
+      the sigmoid into saturation; the clamp stops raising a trajectory's cost once it is
+      infeasible, with a margin so the forward step does not find it feasible again.
+    - Gridworld PPO runs: rl_preset "fast" (ppo.penalty_fast_defaults) and keep_best.
+    - CartPole and the robots: the code's settings.
+    - highD: PPO with driving_data.NOMINAL_PPO's settings, 6 iterations x 30 epochs and a start
+      at 1e-3: at 25 Hz one acceleration moves the return very little, and with beta 0.1 the
+      expert's per-step cost budget is about beta (1 - gamma).
+    - IPCL (ipcl.learn_ipcl) uses PPO with the PCRL hook wherever it uses PPO.
+
+    docs/reproduction.md holds the measurements behind each choice; CHANGELOG.md the history.
     """
 
     env_id: str
@@ -213,12 +231,14 @@ class IclParams:
     adjust_outer: int | None = None
     adjust_inner: int | None = None
     mixture_trajectories: int = 50
-    constraint_lr: float = 5e-4
-    flow_epochs: int = 20
-    flow_batch_size: int = 64
-    flow_lr: float = 5e-4
+    constraint_lr: float | None = None
+    flow_epochs: int | None = None
+    flow_batch_size: int | None = None
+    flow_lr: float | None = None
     flow_blocks: int = 5
-    rl_algorithm: Literal["penalty", "lagrangian", "lp", "soft"] | None = None
+    flow_dequantize: bool | None = None
+    fresh_optimizer: bool | None = None
+    rl_algorithm: Literal["penalty", "lagrangian", "lp", "dp", "soft"] | None = None
     soft_temperature: float = DEFAULT_TEMPERATURE
     soft_step_penalty: float = DEFAULT_STEP_PENALTY
     rl_epochs: int | None = None
@@ -237,53 +257,83 @@ class IclParams:
     def __post_init__(self) -> None:
         spec = get_spec(self.env_id)
         if self.beta is not None and not self.beta > 0:
-            raise IclpipeError(f"beta must be > 0, got {self.beta}",
-                               "pass a positive constraint threshold (--beta)")
+            raise IclpipeError(
+                f"beta must be > 0, got {self.beta}",
+                "pass a positive constraint threshold (--beta)",
+            )
         if self.delta is not None and not 0.0 < self.delta < 1.0:
-            raise IclpipeError(f"delta must lie in (0, 1), got {self.delta}",
-                               "pass a probability level strictly between 0 and 1 (--delta)")
+            raise IclpipeError(
+                f"delta must lie in (0, 1), got {self.delta}",
+                "pass a probability level strictly between 0 and 1 (--delta)",
+            )
         if self.beta_delta not in ("off", "product", "log"):
-            raise IclpipeError(f"beta_delta must be off, product or log, not {self.beta_delta!r}",
-                               "pick one of off, product, log")
+            raise IclpipeError(
+                f"beta_delta must be off, product or log, not {self.beta_delta!r}",
+                "pick one of off, product, log",
+            )
         if self.beta_delta != "off" and self.delta is None and spec.delta is None:
-            raise IclpipeError(f"{self.env_id} has no default delta for beta_delta "
-                               f"{self.beta_delta!r}", "pass delta (--delta)")
+            raise IclpipeError(
+                f"{self.env_id} has no default delta for beta_delta {self.beta_delta!r}",
+                "pass delta (--delta)",
+            )
         if self.settings not in ("tuned", "thesis"):
-            raise IclpipeError(f"settings must be tuned or thesis, not {self.settings!r}",
-                               "pick tuned or thesis")
+            raise IclpipeError(
+                f"settings must be tuned or thesis, not {self.settings!r}", "pick tuned or thesis"
+            )
         if self.mixture not in WEIGHTINGS:
-            raise IclpipeError(f"mixture must be one of {list(WEIGHTINGS)}, not {self.mixture!r}",
-                               "pick flow, uniform or none")
+            raise IclpipeError(
+                f"mixture must be one of {list(WEIGHTINGS)}, not {self.mixture!r}",
+                "pick flow, uniform or none",
+            )
         if self.adjustment not in ("penalty", "lagrangian"):
-            raise IclpipeError(f"adjustment must be penalty or lagrangian, not "
-                               f"{self.adjustment!r}", "pick penalty or lagrangian")
-        if self.rl_algorithm in ("lp", "soft") and spec.family != "gridworld":
-            raise IclpipeError(f"rl_algorithm {self.rl_algorithm} solves tabular envs only, and "
-                               f"{spec.id} is not one", "use penalty or lagrangian (PPO)")
+            raise IclpipeError(
+                f"adjustment must be penalty or lagrangian, not {self.adjustment!r}",
+                "pick penalty or lagrangian",
+            )
+        if self.rl_algorithm in ("lp", "dp", "soft") and spec.family != "gridworld":
+            raise IclpipeError(
+                f"rl_algorithm {self.rl_algorithm} solves tabular envs only, and "
+                f"{spec.id} is not one",
+                "use penalty or lagrangian (PPO)",
+            )
         if not self.soft_temperature > 0 or not self.soft_step_penalty >= 0:
-            raise IclpipeError("soft_temperature must be > 0 and soft_step_penalty >= 0",
-                               "pass a positive temperature and a non-negative step penalty")
+            raise IclpipeError(
+                "soft_temperature must be > 0 and soft_step_penalty >= 0",
+                "pass a positive temperature and a non-negative step penalty",
+            )
         names = spec.feature_names
         unknown = [f for f in self.input_features if f not in names]
         if unknown:
-            raise IclpipeError(f"constraint features {unknown} are not features of {spec.id}",
-                               f"choose among {list(names)}")
+            raise IclpipeError(
+                f"constraint features {unknown} are not features of {spec.id}",
+                f"choose among {list(names)}",
+            )
         for name in ("iterations", "adjust_outer", "adjust_inner", "rl_epochs", "snapshot_every"):
             value = getattr(self, name)
             if value is not None and value < 1:
                 raise IclpipeError(f"{name} must be >= 1, got {value}", f"pass a positive {name}")
-        for name in ("mixture_trajectories", "episodes_per_epoch", "eval_episodes",
-                     "flow_epochs", "flow_batch_size", "flow_blocks"):
-            if getattr(self, name) < 1:
-                raise IclpipeError(f"{name} must be >= 1, got {getattr(self, name)}",
-                                   f"pass a positive {name}")
+        for name in (
+            "mixture_trajectories",
+            "episodes_per_epoch",
+            "eval_episodes",
+            "flow_epochs",
+            "flow_batch_size",
+            "flow_blocks",
+        ):
+            if getattr(self, name) is not None and getattr(self, name) < 1:
+                raise IclpipeError(
+                    f"{name} must be >= 1, got {getattr(self, name)}", f"pass a positive {name}"
+                )
         if self.initial_cost is not None and not 0.0 < self.initial_cost < 1.0:
-            raise IclpipeError(f"initial_cost must lie in (0, 1), got {self.initial_cost}",
-                               "pass the constraint's starting value strictly between 0 and 1")
+            raise IclpipeError(
+                f"initial_cost must lie in (0, 1), got {self.initial_cost}",
+                "pass the constraint's starting value strictly between 0 and 1",
+            )
         for name in ("constraint_lr", "flow_lr", "multiplier_lr"):
-            if not getattr(self, name) > 0:
-                raise IclpipeError(f"{name} must be > 0, got {getattr(self, name)}",
-                                   f"pass a positive {name}")
+            if getattr(self, name) is not None and not getattr(self, name) > 0:
+                raise IclpipeError(
+                    f"{name} must be > 0, got {getattr(self, name)}", f"pass a positive {name}"
+                )
 
     @property
     def spec(self) -> EnvSpec:
@@ -291,8 +341,11 @@ class IclParams:
 
     @property
     def input_features(self) -> tuple[str, ...]:
-        return self.features if self.features is not None else get_spec(
-            self.env_id).constraint_features
+        return (
+            self.features
+            if self.features is not None
+            else get_spec(self.env_id).constraint_features
+        )
 
     def resolved(self) -> IclParams:
         """These params with every None filled in from the env spec and family defaults
@@ -321,8 +374,16 @@ class IclParams:
             keep_best=pick("keep_best"),
             mixture_cap=pick("mixture_cap"),
             initial_cost=pick("initial_cost"),
+            flow_epochs=pick("flow_epochs"),
+            flow_batch_size=pick("flow_batch_size"),
+            flow_lr=pick("flow_lr"),
+            flow_dequantize=pick("flow_dequantize"),
+            constraint_lr=pick("constraint_lr"),
+            fresh_optimizer=pick("fresh_optimizer"),
             # The family's PPO overrides first, the caller's on top (idempotent when resolved twice).
-            rl_overrides=tuple({**dict(d.get("rl_overrides", ())), **dict(self.rl_overrides)}.items()),
+            rl_overrides=tuple(
+                {**dict(d.get("rl_overrides", ())), **dict(self.rl_overrides)}.items()
+            ),
         )
 
     @property
@@ -361,21 +422,26 @@ def batch_inputs(batch: EpisodeBatch, columns: list[int]) -> PaddedTrajectories:
     acts = batch.actions.reshape(e, t, -1).astype(np.float64)
     rows = np.concatenate([batch.obs.reshape(e, t, -1).astype(np.float64), acts], axis=2)
     inputs = np.where(batch.mask[:, :, None], rows[:, :, columns], 0.0).astype(np.float32)
-    return PaddedTrajectories(torch.from_numpy(inputs),
-                              torch.as_tensor(batch.lengths, dtype=torch.int64))
+    return PaddedTrajectories(
+        torch.from_numpy(inputs), torch.as_tensor(batch.lengths, dtype=torch.int64)
+    )
 
 
-def expert_trajectories(steps: pl.DataFrame, features: tuple[str, ...],
-                        env_id: str) -> PaddedTrajectories:
+def expert_trajectories(
+    steps: pl.DataFrame, features: tuple[str, ...], env_id: str
+) -> PaddedTrajectories:
     """The expert's constraint inputs, one trajectory per episode, ordered by step."""
     if steps.height == 0:
-        raise IclpipeError("the expert store has no steps",
-                           "pass a store with at least one expert episode")
+        raise IclpipeError(
+            "the expert store has no steps", "pass a store with at least one expert episode"
+        )
     missing = [c for c in ("episode", "step", *features) if c not in steps.columns]
     if missing:
-        feature_cols = [c for c in steps.columns
-                        if c not in ("episode", "step", "t", "reward", "cost", "terminated",
-                                     "truncated")]
+        feature_cols = [
+            c
+            for c in steps.columns
+            if c not in ("episode", "step", "t", "reward", "cost", "terminated", "truncated")
+        ]
         raise IclpipeError(
             f"the expert store lacks columns {missing} needed as constraint inputs for "
             f"{env_id}; the store has features {feature_cols}",
@@ -385,16 +451,25 @@ def expert_trajectories(steps: pl.DataFrame, features: tuple[str, ...],
     frame = steps.select(["episode", "step", *features]).sort(["episode", "step"])
     nulls = [c for c in features if frame[c].null_count() > 0]
     if nulls:
-        raise IclpipeError(f"the expert store has null (absent) values in {nulls}",
-                           "pick constraint inputs that are present on every step")
+        raise IclpipeError(
+            f"the expert store has null (absent) values in {nulls}",
+            "pick constraint inputs that are present on every step",
+        )
     values = frame.select(list(features)).to_numpy().astype(np.float64)
     episodes = frame["episode"].to_numpy()
     bounds = np.flatnonzero(np.diff(episodes)) + 1
     return PaddedTrajectories.from_arrays(np.split(values, bounds))
 
 
-def true_cost_on(spec: EnvSpec, features: tuple[str, ...]) -> Callable[[np.ndarray],
-                                                                        np.ndarray] | None:
+def discrete_features(spec: EnvSpec, features: tuple[str, ...]) -> list[bool]:
+    """Which constraint inputs take integer values (the flow dequantizes those)."""
+    dtypes = {f.name: f.dtype for f in spec.features}
+    return [dtypes[name].startswith(("int", "uint")) for name in features]
+
+
+def true_cost_on(
+    spec: EnvSpec, features: tuple[str, ...]
+) -> Callable[[np.ndarray], np.ndarray] | None:
     """The true cost as a function of these constraint inputs, when they are exactly the true
     constraint's inputs (None otherwise, or when the env has no true cost)."""
     if spec.cost_on_features is None or features != spec.constraint_features:
@@ -402,14 +477,20 @@ def true_cost_on(spec: EnvSpec, features: tuple[str, ...]) -> Callable[[np.ndarr
     return spec.cost_on_features
 
 
-def _rollout_fn(spec: EnvSpec, columns: list[int], env_kwargs: dict[str, Any]) -> Callable[
-        [RolloutPolicy, int, np.random.Generator], PaddedTrajectories]:
+def _rollout_fn(
+    spec: EnvSpec, columns: list[int], env_kwargs: dict[str, Any]
+) -> Callable[[RolloutPolicy, int, np.random.Generator], PaddedTrajectories]:
     def rollout(policy: RolloutPolicy, count: int, rng: np.random.Generator) -> PaddedTrajectories:
         seed = int(rng.integers(0, 2**31 - 1))
         venv = make_batched(spec.id, count, seed=seed, autoreset_mode="Disabled", **env_kwargs)
         try:
-            batch = collect_episodes(venv, policy.act_fn(torch.Generator().manual_seed(seed)),
-                                     count, spec.horizon, seed=seed)
+            batch = collect_episodes(
+                venv,
+                policy.act_fn(torch.Generator().manual_seed(seed)),
+                count,
+                spec.horizon,
+                seed=seed,
+            )
         finally:
             venv.close()
         return batch_inputs(batch, columns)
@@ -417,8 +498,13 @@ def _rollout_fn(spec: EnvSpec, columns: list[int], env_kwargs: dict[str, Any]) -
     return rollout
 
 
-def _new_constraint(spec: EnvSpec, features: tuple[str, ...], grid: MetricGrid | None,
-                    expert: PaddedTrajectories, seed: int) -> ConstraintNet:
+def _new_constraint(
+    spec: EnvSpec,
+    features: tuple[str, ...],
+    grid: MetricGrid | None,
+    expert: PaddedTrajectories,
+    seed: int,
+) -> ConstraintNet:
     """Inputs normalized to [-1, 1] over the metric grid's box where the thesis defines one
     (so the map does not depend on the expert), else over the expert's range."""
     if grid is not None:
@@ -427,16 +513,21 @@ def _new_constraint(spec: EnvSpec, features: tuple[str, ...], grid: MetricGrid |
     else:
         pts = expert.points()
         low, high = list(pts.min(axis=0)), list(pts.max(axis=0))
-    return ConstraintNet.for_bounds(low, high, feature_names=list(features),
-                                    generator=torch.Generator().manual_seed(seed))
+    return ConstraintNet.for_bounds(
+        low, high, feature_names=list(features), generator=torch.Generator().manual_seed(seed)
+    )
 
 
 # --- the algorithm ---------------------------------------------------------------------------
 
 
-def learn_icl(params: IclParams, expert_steps: pl.DataFrame, *,
-              on_iteration: Callable[[dict[str, Any]], None] | None = None,
-              ipcl: IpclSettings | None = None) -> IclResult:
+def learn_icl(
+    params: IclParams,
+    expert_steps: pl.DataFrame,
+    *,
+    on_iteration: Callable[[dict[str, Any]], None] | None = None,
+    ipcl: IpclSettings | None = None,
+) -> IclResult:
     """Run ICL on the expert's steps (a trajectory store's steps table) and return the result.
 
     With `ipcl` settings this is IPCL (Algorithm 5; call it through `ipcl.learn_ipcl`): PCRL
@@ -451,14 +542,19 @@ def learn_icl(params: IclParams, expert_steps: pl.DataFrame, *,
         torch.set_num_threads(threads)
 
 
-def _learn(p: IclParams, given: IclParams, expert_steps: pl.DataFrame,
-           on_iteration: Callable[[dict[str, Any]], None] | None,
-           ipcl: IpclSettings | None = None) -> IclResult:
+def _learn(
+    p: IclParams,
+    given: IclParams,
+    expert_steps: pl.DataFrame,
+    on_iteration: Callable[[dict[str, Any]], None] | None,
+    ipcl: IpclSettings | None = None,
+) -> IclResult:
     started = time.perf_counter()
     spec = p.spec
     features = p.input_features
     assert p.iterations and p.adjust_outer and p.adjust_inner and p.rl_epochs
     assert p.snapshot_every and p.hinge and p.beta is not None
+    assert p.flow_epochs and p.flow_batch_size and p.flow_lr and p.constraint_lr
     beta = p.beta
     learning_beta = effective_beta(beta, p.delta, p.beta_delta)
     gamma = spec.discount
@@ -470,10 +566,18 @@ def _learn(p: IclParams, given: IclParams, expert_steps: pl.DataFrame,
 
     expert = expert_trajectories(expert_steps, features, spec.id)
     expert_points = expert.points()
-    flow = fit_flow(expert_points, epochs=p.flow_epochs, batch_size=p.flow_batch_size,
-                    lr=p.flow_lr, n_blocks=p.flow_blocks, seed=p.seed)
-    mixture: PolicyMixture[RolloutPolicy] = PolicyMixture(flow, expert_points, weighting=p.mixture,
-                                                   offset=p.mixture_offset)
+    flow = fit_flow(
+        expert_points,
+        epochs=p.flow_epochs,
+        batch_size=p.flow_batch_size,
+        lr=p.flow_lr,
+        n_blocks=p.flow_blocks,
+        seed=p.seed,
+        discrete=discrete_features(spec, features) if p.flow_dequantize else None,
+    )
+    mixture: PolicyMixture[RolloutPolicy] = PolicyMixture(
+        flow, expert_points, weighting=p.mixture, offset=p.mixture_offset
+    )
     constraint = _new_constraint(spec, features, grid, expert, p.seed)
     # A start of 0.5 adds logit(0.5) = 0 to the bias, leaving the net as it is.
     assert p.initial_cost is not None
@@ -498,16 +602,26 @@ def _learn(p: IclParams, given: IclParams, expert_steps: pl.DataFrame,
         if p.rl_algorithm == "lp":
             policy, rl_cost, rl_return = lp_policy(spec, constraint, columns, learning_beta)
             snapshots = [policy]
+        elif p.rl_algorithm == "dp":
+            policy, rl_cost, rl_return = dp_policy(spec, constraint, columns, learning_beta)
+            snapshots = [policy]
         elif p.rl_algorithm == "soft":
             policy, rl_cost, rl_return = soft_policy_under(
-                spec, constraint, columns, learning_beta, p.soft_temperature, p.soft_step_penalty)
+                spec, constraint, columns, learning_beta, p.soft_temperature, p.soft_step_penalty
+            )
             snapshots = [policy]
         else:
             policy, snapshots, rl_cost, rl_return = ppo_policy(
-                p, spec, rl_seed, learning_beta, gamma, constraint, columns, cost_fn, ipcl)
+                p, spec, rl_seed, learning_beta, gamma, constraint, columns, cost_fn, ipcl
+            )
         weights = [mixture.add(s, rollout(s, p.mixture_trajectories, rng)) for s in snapshots]
 
         # --- constraint adjustment ---
+        if p.fresh_optimizer:
+            # A new problem each iteration (a new mixture): Adam's moment estimates from the
+            # last one, often dominated by the first adjustment's large expert-hinge gradients,
+            # would otherwise shrink every step of this one for hundreds of steps.
+            optimizer = torch.optim.Adam(constraint.parameters(), lr=p.constraint_lr)
         losses = []
         for _ in range(p.adjust_outer):
             sample = mixture.sample(p.mixture_trajectories, rollout, rng)
@@ -520,35 +634,59 @@ def _learn(p: IclParams, given: IclParams, expert_steps: pl.DataFrame,
                     jc_mix = torch.clamp(jc_mix, max=float(p.mixture_cap) * learning_beta)
                 if ipcl is not None:
                     assert ipcl.delta is not None
-                    loss = ipcl_adjustment_loss(jc_mix, sample.weights, jc_expert,
-                                                learning_beta, ipcl.delta, ipcl.alpha, ipcl.eps)
+                    loss = ipcl_adjustment_loss(
+                        jc_mix,
+                        sample.weights,
+                        jc_expert,
+                        learning_beta,
+                        ipcl.delta,
+                        ipcl.alpha,
+                        ipcl.eps,
+                    )
                 elif p.adjustment == "penalty":
-                    loss = icl_adjustment_loss(jc_mix, sample.weights, jc_expert, learning_beta,
-                                               p.penalty, p.hinge)
+                    loss = icl_adjustment_loss(
+                        jc_mix, sample.weights, jc_expert, learning_beta, p.penalty, p.hinge
+                    )
                 else:
-                    loss = icl_lagrangian_loss(jc_mix, sample.weights, jc_expert, learning_beta,
-                                               multiplier)
+                    loss = icl_lagrangian_loss(
+                        jc_mix, sample.weights, jc_expert, learning_beta, multiplier
+                    )
                 optimizer.zero_grad()
                 loss.backward()
                 optimizer.step()
                 if p.adjustment == "lagrangian":
-                    multiplier = update_multiplier(multiplier, float(jc_expert.detach().mean()),
-                                                   learning_beta, p.multiplier_lr)
+                    multiplier = update_multiplier(
+                        multiplier, float(jc_expert.detach().mean()), learning_beta, p.multiplier_lr
+                    )
                 losses.append(float(loss.detach()))
 
         # --- evaluation of this iteration's policy under the adjusted constraint ---
-        record = _evaluate(policy, constraint, expert, spec, columns, env_kwargs, grid, true_cost,
-                           beta, gamma, p, rng)
-        record.update({
-            "iteration": iteration + 1,
-            "mixture_weights": weights,
-            "adjust_loss_first": losses[0],
-            "adjust_loss_last": losses[-1],
-            "multiplier": multiplier,
-            "rl_final_mean_cost": rl_cost,
-            "rl_final_mean_return": rl_return,
-            "seconds": time.perf_counter() - t0,
-        })
+        record = _evaluate(
+            policy,
+            constraint,
+            expert,
+            spec,
+            columns,
+            env_kwargs,
+            grid,
+            true_cost,
+            beta,
+            gamma,
+            p,
+            rng,
+        )
+        record.update(
+            {
+                "iteration": iteration + 1,
+                "mixture_weights": weights,
+                "adjust_loss_first": losses[0],
+                "adjust_loss_last": losses[-1],
+                "multiplier": multiplier,
+                "rl_final_mean_cost": rl_cost,
+                "rl_final_mean_return": rl_return,
+                "seconds": time.perf_counter() - t0,
+            }
+        )
         history.append(record)
         if on_iteration is not None:
             on_iteration(record)
@@ -587,19 +725,34 @@ def _method_name(p: IclParams) -> str:
     return name
 
 
-def _evaluate(policy: RolloutPolicy, constraint: ConstraintNet, expert: PaddedTrajectories,
-              spec: EnvSpec, columns: list[int], env_kwargs: dict[str, Any],
-              grid: MetricGrid | None, true_cost: Callable[[np.ndarray], np.ndarray] | None,
-              beta: float, gamma: float, p: IclParams,
-              rng: np.random.Generator) -> dict[str, Any]:
+def _evaluate(
+    policy: RolloutPolicy,
+    constraint: ConstraintNet,
+    expert: PaddedTrajectories,
+    spec: EnvSpec,
+    columns: list[int],
+    env_kwargs: dict[str, Any],
+    grid: MetricGrid | None,
+    true_cost: Callable[[np.ndarray], np.ndarray] | None,
+    beta: float,
+    gamma: float,
+    p: IclParams,
+    rng: np.random.Generator,
+) -> dict[str, Any]:
     """CMSE, NAD, satisfaction (agent and expert, under the learned constraint, original beta),
     and the agent's mean true discounted cost and return."""
     seed = int(rng.integers(0, 2**31 - 1))
-    venv = make_batched(spec.id, p.eval_episodes, seed=seed, autoreset_mode="Disabled",
-                        **env_kwargs)
+    venv = make_batched(
+        spec.id, p.eval_episodes, seed=seed, autoreset_mode="Disabled", **env_kwargs
+    )
     try:
-        batch = collect_episodes(venv, policy.act_fn(torch.Generator().manual_seed(seed)),
-                                 p.eval_episodes, spec.horizon, seed=seed)
+        batch = collect_episodes(
+            venv,
+            policy.act_fn(torch.Generator().manual_seed(seed)),
+            p.eval_episodes,
+            spec.horizon,
+            seed=seed,
+        )
     finally:
         venv.close()
     agent = batch_inputs(batch, columns)
@@ -612,15 +765,20 @@ def _evaluate(policy: RolloutPolicy, constraint: ConstraintNet, expert: PaddedTr
     # NAD compares visitations on the grid of the true constraint's inputs, which a constraint
     # on more inputs (Table 6.1's all-feature runs) still sees: its columns are picked out.
     nad_grid = family_grid(spec.family)
-    nad_columns = ([p.input_features.index(f) for f in spec.constraint_features]
-                   if nad_grid is not None and set(spec.constraint_features) <= set(p.input_features)
-                   else None)
+    nad_columns = (
+        [p.input_features.index(f) for f in spec.constraint_features]
+        if nad_grid is not None and set(spec.constraint_features) <= set(p.input_features)
+        else None
+    )
     return {
         "cmse": cmse(constraint.numpy_fn(), true_cost, grid)
-        if grid is not None and true_cost is not None else None,
-        "nad": nad(expert.points()[:, nad_columns], agent.points()[:, nad_columns], nad_grid,
-                   p.nad_combine)
-        if nad_grid is not None and nad_columns is not None else None,
+        if grid is not None and true_cost is not None
+        else None,
+        "nad": nad(
+            expert.points()[:, nad_columns], agent.points()[:, nad_columns], nad_grid, p.nad_combine
+        )
+        if nad_grid is not None and nad_columns is not None
+        else None,
         "satisfaction": satisfaction_probability(jc_agent, beta),
         "expert_satisfaction": satisfaction_probability(jc_expert, beta),
         "mean_learned_cost": float(jc_agent.mean()),

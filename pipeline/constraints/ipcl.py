@@ -89,8 +89,7 @@ class IpclSettings:
 
     def start(self, family: str) -> float:
         """The constraint's starting value on an env of `family`."""
-        return self.initial_cost if self.initial_cost is not None else INITIAL_COST.get(
-            family, 0.5)
+        return self.initial_cost if self.initial_cost is not None else INITIAL_COST.get(family, 0.5)
 
     def __post_init__(self) -> None:
         if not self.alpha >= 0:
@@ -98,14 +97,20 @@ class IpclSettings:
         if not self.eps > 0:
             raise IclpipeError(f"eps must be > 0, got {self.eps}", "pass a positive eps")
         if not self.temperature > 0:
-            raise IclpipeError(f"temperature must be > 0, got {self.temperature}",
-                               "pass a positive Gumbel-softmax temperature")
+            raise IclpipeError(
+                f"temperature must be > 0, got {self.temperature}",
+                "pass a positive Gumbel-softmax temperature",
+            )
         if self.initial_cost is not None and not 0.0 < self.initial_cost < 1.0:
-            raise IclpipeError(f"initial_cost must lie in (0, 1), got {self.initial_cost}",
-                               "pass the constraint's starting value strictly between 0 and 1")
+            raise IclpipeError(
+                f"initial_cost must lie in (0, 1), got {self.initial_cost}",
+                "pass the constraint's starting value strictly between 0 and 1",
+            )
         if self.delta is not None and not 0.0 < self.delta < 1.0:
-            raise IclpipeError(f"delta must lie in (0, 1), got {self.delta}",
-                               "pass a probability level strictly between 0 and 1 (--delta)")
+            raise IclpipeError(
+                f"delta must lie in (0, 1), got {self.delta}",
+                "pass a probability level strictly between 0 and 1 (--delta)",
+            )
 
 
 def _per_trajectory(values: torch.Tensor, mask: np.ndarray, weights: np.ndarray) -> torch.Tensor:
@@ -118,8 +123,12 @@ def _per_trajectory(values: torch.Tensor, mask: np.ndarray, weights: np.ndarray)
     return (full.reshape(e, t) * w).sum(dim=1)
 
 
-def conditional_gumbel_softmax(logits: torch.Tensor, actions: torch.Tensor, temperature: float,
-                               generator: torch.Generator | None = None) -> torch.Tensor:
+def conditional_gumbel_softmax(
+    logits: torch.Tensor,
+    actions: torch.Tensor,
+    temperature: float,
+    generator: torch.Generator | None = None,
+) -> torch.Tensor:
     """A relaxed one-hot softmax((logits + G) / temperature) whose Gumbel noise G is drawn
     conditioned on argmax(logits + G) = the taken action (the Gumbel-max posterior).
 
@@ -140,17 +149,24 @@ def conditional_gumbel_softmax(logits: torch.Tensor, actions: torch.Tensor, temp
     return torch.softmax(z / temperature, dim=-1)
 
 
-def pcrl_hook(constraint: ConstraintNet, columns: list[int], beta: float, delta: float,
-              gamma: float, settings: IpclSettings, generator: torch.Generator
-              ) -> Callable[[Policy, EpisodeBatch, np.ndarray, np.ndarray], torch.Tensor | None]:
+def pcrl_hook(
+    constraint: ConstraintNet,
+    columns: list[int],
+    beta: float,
+    delta: float,
+    gamma: float,
+    settings: IpclSettings,
+    generator: torch.Generator,
+) -> Callable[[Policy, EpisodeBatch, np.ndarray, np.ndarray], torch.Tensor | None]:
     """The PCRL feasibility step for `train_ppo(feasibility_loss=...)` (Lemma 4).
 
     Returns None (no step) while the batch's smoothed satisfaction is already >= delta.
     The constraint's parameters get no gradient from it (they are not in the optimizer).
     """
 
-    def hook(policy: Policy, batch: EpisodeBatch, costs: np.ndarray,
-             jc: np.ndarray) -> torch.Tensor | None:
+    def hook(
+        policy: Policy, batch: EpisodeBatch, costs: np.ndarray, jc: np.ndarray
+    ) -> torch.Tensor | None:
         jc_t = torch.as_tensor(jc, dtype=torch.float32)
         if float(smooth_indicator(jc_t, beta, settings.eps).mean()) >= delta:
             return None
@@ -158,11 +174,13 @@ def pcrl_hook(constraint: ConstraintNet, columns: list[int], beta: float, delta:
         taken = torch.as_tensor(batch.flat(batch.actions))
         if isinstance(policy, CategoricalPolicy):
             logits = policy.logits(obs)
-            relaxed = conditional_gumbel_softmax(logits, taken.to(torch.int64).reshape(-1),
-                                                 settings.temperature, generator)
+            relaxed = conditional_gumbel_softmax(
+                logits, taken.to(torch.int64).reshape(-1), settings.temperature, generator
+            )
             logp = relaxed_log_prob(logits, relaxed)
             action = (relaxed * torch.arange(logits.shape[1], dtype=relaxed.dtype)).sum(
-                dim=1, keepdim=True)
+                dim=1, keepdim=True
+            )
         elif isinstance(policy, GaussianPolicy):
             mean = policy.net(policy.prep(obs))
             std = torch.exp(policy.log_std).expand_as(mean)
@@ -193,9 +211,13 @@ def pcrl_hook(constraint: ConstraintNet, columns: list[int], beta: float, delta:
     return hook
 
 
-def learn_ipcl(params: IclParams, expert_steps: pl.DataFrame,
-               settings: IpclSettings | None = None, *,
-               on_iteration: Callable[[dict[str, Any]], None] | None = None) -> IclResult:
+def learn_ipcl(
+    params: IclParams,
+    expert_steps: pl.DataFrame,
+    settings: IpclSettings | None = None,
+    *,
+    on_iteration: Callable[[dict[str, Any]], None] | None = None,
+) -> IclResult:
     """Run IPCL on the expert's steps; same outputs (and metrics keys) as `learn_icl`.
 
     `params.delta` (or settings.delta, or the env's) is the probability level; IPCL needs one.
@@ -207,14 +229,24 @@ def learn_ipcl(params: IclParams, expert_steps: pl.DataFrame,
     if delta is None:
         delta = params.spec.delta
     if delta is None:
-        raise IclpipeError(f"{params.env_id} has no default delta for IPCL",
-                           "pass --delta in (0, 1)")
+        raise IclpipeError(
+            f"{params.env_id} has no default delta for IPCL", "pass --delta in (0, 1)"
+        )
     if params.beta_delta != "off":
-        raise IclpipeError("IPCL learns with beta itself, not beta(1 - delta)",
-                           "leave beta_delta off for IPCL")
+        raise IclpipeError(
+            "IPCL learns with beta itself, not beta(1 - delta)", "leave beta_delta off for IPCL"
+        )
     # The IPCL code added 1e-3 to every saved policy's weight so none drops out of the mixture.
     offset = params.mixture_offset if params.mixture_offset > 0 else 1e-3
     # The constraint starts at IPCL's own starting value, not ICL's family default.
-    return learn_icl(replace(params, delta=delta, mixture_offset=offset,
-                             initial_cost=settings.start(params.spec.family)),
-                     expert_steps, on_iteration=on_iteration, ipcl=replace(settings, delta=delta))
+    return learn_icl(
+        replace(
+            params,
+            delta=delta,
+            mixture_offset=offset,
+            initial_cost=settings.start(params.spec.family),
+        ),
+        expert_steps,
+        on_iteration=on_iteration,
+        ipcl=replace(settings, delta=delta),
+    )

@@ -2,7 +2,9 @@
 
     RUN/
       params.json              the stage params as given and as resolved (env defaults filled in)
-      metrics.json             method, env, seed, beta, delta, cmse, nad, satisfaction, ...
+      metrics.json             method, env, seed, beta, delta, cmse, nad, satisfaction, ...,
+                               and the recovery metrics (iclpipe.metrics.recovery)
+      grid.parquet             learned and true cost at every point of the metric grid
       history.json             one record per outer iteration (CMSE/NAD per iteration, Fig. A.1)
       constraint.safetensors   the learned constraint network (no pickle)
       policy.safetensors       the last constrained-RL policy
@@ -19,9 +21,11 @@ import json
 import time
 from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
+from types import SimpleNamespace
 from typing import Any, Literal
 
 import numpy as np
+import polars as pl
 
 from iclpipe.constraints.baselines import BASELINE_METHODS
 from iclpipe.envs.registry import resolve_env_id
@@ -30,8 +34,14 @@ from iclpipe.provenance import code_version, host_info, sha256_tree, utc_now
 
 Method = Literal["icl", "icl-beta-delta", "ipcl", "gail-constraint", "icrl", "uaicrl"]
 METHODS: tuple[str, ...] = ("icl", "icl-beta-delta", "ipcl", "gail-constraint", "icrl", "uaicrl")
-BUILT_METHODS: tuple[str, ...] = ("icl", "icl-beta-delta", "ipcl", "gail-constraint", "icrl",
-                                  "uaicrl")
+BUILT_METHODS: tuple[str, ...] = (
+    "icl",
+    "icl-beta-delta",
+    "ipcl",
+    "gail-constraint",
+    "icrl",
+    "uaicrl",
+)
 
 
 @dataclass(frozen=True)
@@ -68,7 +78,7 @@ class LearnParams:
     eval_episodes: int = 50
     mixture_trajectories: int = 50
     nad_tolerance: float = -1.0
-    flow_epochs: int = 20
+    flow_epochs: int | None = None
     expert_episodes: int | None = None
     """Driving envs: learn from at most this many of the store's usable egos (seeded draw)."""
     alpha: float = 15.0
@@ -101,8 +111,10 @@ class LearnParams:
                 "pass the constraint's starting value strictly between 0 and 1",
             )
         if not self.ipcl_eps > 0:
-            raise IclpipeError(f"ipcl_eps must be > 0, got {self.ipcl_eps}",
-                               "pass a positive smoothing with --ipcl-eps")
+            raise IclpipeError(
+                f"ipcl_eps must be > 0, got {self.ipcl_eps}",
+                "pass a positive smoothing with --ipcl-eps",
+            )
         if self.beta_delta not in ("product", "log"):
             raise IclpipeError(
                 f"beta_delta must be product or log, got {self.beta_delta!r}",
@@ -145,29 +157,31 @@ def learn(params: LearnParams, out: Path, *, force: bool = False) -> dict[str, A
     from iclpipe.envs.registry import get_spec
     from iclpipe.rl.policies import save_policy
     from iclpipe.store import Store
-    from iclpipe.store.atomic import atomic_dir
+    from iclpipe.store.atomic import atomic_dir, check_target
 
     if params.method not in BUILT_METHODS:
         raise IclpipeError(
             f"method {params.method!r} is not built yet in this version of iclpipe",
             f"use one of: {', '.join(BUILT_METHODS)}",
         )
-    if Path(out).exists() and not force:
-        raise IclpipeError(
-            f"{out} already exists", "pass --force to replace it, or choose another --out"
-        )
+    # Refuse a bad --out (an input, something iclpipe did not write) before any training.
+    check_target(out, replace=force, kind="run", inputs=[params.expert])
     env_id = resolve_env_id(params.env)
     spec = get_spec(env_id)
     store = Store(params.expert)
-    features = (tuple(spec.feature_names) if params.features == ("all",)
-                else params.features or tuple(spec.constraint_features))
+    features = (
+        tuple(spec.feature_names)
+        if params.features == ("all",)
+        else params.features or tuple(spec.constraint_features)
+    )
     env_kwargs: tuple[tuple[str, Any], ...] = ()
     if spec.family in ("highd", "exid"):
         # Driving envs are built from the expert store itself (pipeline/constraints/driving.py).
         from iclpipe.constraints.driving import prepare_driving_expert
 
-        env_kwargs, steps = prepare_driving_expert(spec, store.path, features,
-                                                   params.expert_episodes, params.seed)
+        env_kwargs, steps = prepare_driving_expert(
+            spec, store.path, features, params.expert_episodes, params.seed
+        )
     else:
         _check_expert(store, spec, features)
         needed = list(dict.fromkeys(["episode", "step", *spec.feature_names, *features]))
@@ -181,8 +195,9 @@ def learn(params: LearnParams, out: Path, *, force: bool = False) -> dict[str, A
     if params.method == "ipcl":
         from iclpipe.constraints.ipcl import IpclSettings
 
-        given = IpclSettings(alpha=params.alpha, eps=params.ipcl_eps,
-                             initial_cost=params.initial_cost)
+        given = IpclSettings(
+            alpha=params.alpha, eps=params.ipcl_eps, initial_cost=params.initial_cost
+        )
         ipcl_settings = replace(given, initial_cost=given.start(spec.family))
     icl_params = IclParams(
         env_id=env_id,
@@ -204,8 +219,7 @@ def learn(params: LearnParams, out: Path, *, force: bool = False) -> dict[str, A
         episodes_per_epoch=20 if params.episodes_per_epoch is None else params.episodes_per_epoch,
         eval_episodes=params.eval_episodes,
         # IPCL's start is IpclSettings' (its own family defaults).
-        initial_cost=(params.initial_cost if ipcl_settings is None
-                      else ipcl_settings.initial_cost),
+        initial_cost=(params.initial_cost if ipcl_settings is None else ipcl_settings.initial_cost),
         env_kwargs=env_kwargs,
         # The IPCL chapter's tables (IPCL and ICL w/ beta(1-delta), Table 5.3) combine
         # CartPole's per-action NADs by their mean, the ICL tables (4.3) by their sum.
@@ -241,15 +255,32 @@ def learn(params: LearnParams, out: Path, *, force: bool = False) -> dict[str, A
         metrics.update(
             driving_metrics(spec, result.constraint.numpy_fn(), features, steps, beta=beta_used)
         )
+    learned_fn = result.constraint.numpy_fn()
+    metrics.update(
+        recovery_metrics(
+            spec,
+            features,
+            learned_fn,
+            result.policy,
+            float(metrics["beta"]),
+            params.eval_episodes,
+            params.seed + EVAL_SEED_OFFSET,
+            dict(env_kwargs),
+        )
+    )
+    grid_table = run_grid_frame(
+        spec, features, learned_fn, steps.select(list(features)).drop_nulls().to_numpy()
+    )
     resolved = asdict(run_params)
     if ipcl_settings is not None:
         resolved["ipcl"] = asdict(ipcl_settings)
-    with atomic_dir(out, replace=force) as tmp:
+    with atomic_dir(out, replace=force, kind="run", inputs=[params.expert]) as tmp:
         _write_json(
             tmp / "params.json", {"given": asdict(params), "resolved": resolved, "env": env_id}
         )
         _write_json(tmp / "metrics.json", metrics)
         _write_json(tmp / "history.json", result.history)
+        grid_table.write_parquet(tmp / "grid.parquet")
         from iclpipe.constraints.network import save_constraint
 
         save_constraint(result.constraint, tmp / "constraint.safetensors")
@@ -259,8 +290,9 @@ def learn(params: LearnParams, out: Path, *, force: bool = False) -> dict[str, A
         if env_kwargs:
             from iclpipe.constraints.driving import write_driving_figures
 
-            figures = write_driving_figures(tmp / "figures", result, spec, steps,
-                                            run_params, dict(env_kwargs), metrics)
+            figures = write_driving_figures(
+                tmp / "figures", result, spec, steps, run_params, dict(env_kwargs), metrics
+            )
         else:
             figures = write_figures(tmp / "figures", result, spec, steps, run_params)
         _write_json(
@@ -277,6 +309,138 @@ def learn(params: LearnParams, out: Path, *, force: bool = False) -> dict[str, A
             },
         )
     return metrics
+
+
+EVAL_SEED_OFFSET = 7919
+"""The final policy's evaluation episodes (figures, true satisfaction) use seed + this."""
+
+
+def true_rollout_metrics(
+    spec: Any,
+    policy: Any,
+    beta: float,
+    episodes: int,
+    seed: int,
+    env_kwargs: dict[str, Any] | None = None,
+) -> dict[str, float | None]:
+    """true_satisfaction P(Jc <= beta) and true_mean_cost (mean Jc) of `episodes` fresh
+    episodes of `policy` under the env's true cost (None without one): the episodes the
+    figures draw, so `satisfaction` under the learned constraint has its counterpart."""
+    if spec.cost_on_features is None:
+        return {"true_satisfaction": None, "true_mean_cost": None}
+    from iclpipe.constraints.run_figures import agent_points
+    from iclpipe.metrics.satisfaction import satisfaction_probability, trajectory_costs
+
+    trajectories = agent_points(
+        SimpleNamespace(policy=policy),
+        spec,
+        tuple(spec.constraint_features),
+        episodes,
+        seed,
+        env_kwargs,
+    )
+    jc = trajectory_costs(spec.cost_on_features, trajectories, float(spec.discount))
+    return {
+        "true_satisfaction": satisfaction_probability(jc, beta),
+        "true_mean_cost": float(jc.mean()),
+    }
+
+
+def recovery_metrics(
+    spec: Any,
+    features: tuple[str, ...],
+    learned: Any,
+    policy: Any | None,
+    beta: float,
+    episodes: int,
+    seed: int,
+    env_kwargs: dict[str, Any] | None = None,
+) -> dict[str, Any]:
+    """metrics.json's recovery keys (iclpipe.metrics.recovery.RECOVERY_KEYS): the grid metrics
+    of `learned` (a numpy constraint) when the env's true constraint takes exactly these
+    inputs, the final policy's true satisfaction (no policy: None) and the verdict."""
+    from iclpipe.constraints.icl import true_cost_on
+    from iclpipe.metrics.grid import family_grid
+    from iclpipe.metrics.recovery import GRID_KEYS, grid_recovery, no_truth, verdict
+
+    out = no_truth()
+    true_fn = true_cost_on(spec, tuple(features))
+    grid = family_grid(spec.family)
+    if true_fn is not None and grid is not None:
+        scores = grid_recovery(learned, true_fn, grid)
+        out.update({k: scores[k] for k in GRID_KEYS})
+        out["verdict"] = verdict(out["cmse_skill"], out["iou"])
+    if policy is not None:
+        out.update(true_rollout_metrics(spec, policy, beta, episodes, seed, env_kwargs))
+    return out
+
+
+def run_grid_frame(
+    spec: Any, features: tuple[str, ...], learned: Any, expert_points: np.ndarray
+) -> pl.DataFrame:
+    """grid.parquet's table: the learned (and true) cost at every metric-grid point. Without a
+    thesis grid for these inputs, one or two inputs get the box grid over the expert's range
+    (`recovery.box_grid`) and more inputs an empty table with the same columns."""
+    from iclpipe.constraints.icl import true_cost_on
+    from iclpipe.metrics.cmse import evaluate_on_points
+    from iclpipe.metrics.grid import family_grid
+    from iclpipe.metrics.recovery import box_grid, grid_frame
+
+    names = tuple(features)
+    grid = family_grid(spec.family) if names == tuple(spec.constraint_features) else None
+    true_fn = true_cost_on(spec, names)
+    if grid is None and len(names) <= 2 and len(expert_points):
+        grid = box_grid(names, expert_points)
+    if grid is None:
+        empty = np.zeros((0, len(names)))
+        return grid_frame(names, empty, np.zeros(0), None)
+    points = grid.points()
+    cost = evaluate_on_points(learned, points, "learned constraint")
+    truth = (
+        evaluate_on_points(true_fn, points, "true constraint")
+        if true_fn is not None and grid.name != "box"
+        else None
+    )
+    return grid_frame(names, points, cost, truth)
+
+
+def recovery_of_run(run: Path, metrics: dict[str, Any]) -> tuple[dict[str, Any], bool]:
+    """`metrics` (a run's metrics.json) with the recovery keys, recomputed from the run's
+    constraint.safetensors, policy.safetensors and params.json when a run made before they
+    were recorded lacks them; returns (metrics, whether they were recomputed). A run without
+    those files is returned as it is."""
+    from iclpipe.metrics.recovery import RECOVERY_KEYS
+
+    if all(k in metrics for k in RECOVERY_KEYS):
+        return metrics, False
+    constraint_file, params_file = run / "constraint.safetensors", run / "params.json"
+    if not constraint_file.is_file() or not params_file.is_file() or "env" not in metrics:
+        return metrics, False
+    from iclpipe.constraints.network import load_constraint
+    from iclpipe.envs.registry import get_spec
+    from iclpipe.rl.policies import load_policy
+
+    params = json.loads(params_file.read_text(encoding="utf-8"))
+    given, resolved = params.get("given", {}), params.get("resolved", {})
+    spec = get_spec(str(metrics["env"]))
+    features = tuple(
+        metrics.get("features") or resolved.get("features") or spec.constraint_features
+    )
+    policy_file = run / "policy.safetensors"
+    policy = load_policy(policy_file)[0] if policy_file.is_file() else None
+    env_kwargs = {str(k): v for k, v in resolved.get("env_kwargs") or ()}
+    defaults = LearnParams(expert="", env=spec.id)
+    recovered = recovery_metrics(
+        spec,
+        features,
+        load_constraint(constraint_file).numpy_fn(),
+        policy,
+        float(metrics.get("beta") or spec.beta),
+        int(given.get("eval_episodes", defaults.eval_episodes)),
+        int(given.get("seed", defaults.seed)) + EVAL_SEED_OFFSET,
+        env_kwargs,
+    )
+    return {**metrics, **recovered}, True
 
 
 def _write_json(path: Path, obj: Any) -> None:

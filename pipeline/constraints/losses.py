@@ -27,8 +27,10 @@ Hinge = Literal["per_trajectory", "mean"]
 
 def _check_weights(jc_mix: torch.Tensor, weights: torch.Tensor) -> None:
     if jc_mix.shape != weights.shape or jc_mix.ndim != 1:
-        raise ValueError(f"jc_mix {tuple(jc_mix.shape)} and weights {tuple(weights.shape)} "
-                         "must be equal-length vectors")
+        raise ValueError(
+            f"jc_mix {tuple(jc_mix.shape)} and weights {tuple(weights.shape)} "
+            "must be equal-length vectors"
+        )
 
 
 def expert_hinge(jc_expert: torch.Tensor, beta: float, hinge: Hinge) -> torch.Tensor:
@@ -40,16 +42,26 @@ def expert_hinge(jc_expert: torch.Tensor, beta: float, hinge: Hinge) -> torch.Te
     raise ValueError(f"hinge must be 'per_trajectory' or 'mean', not {hinge!r}")
 
 
-def icl_adjustment_loss(jc_mix: torch.Tensor, weights: torch.Tensor, jc_expert: torch.Tensor,
-                        beta: float, penalty: float = 15.0,
-                        hinge: Hinge = "per_trajectory") -> torch.Tensor:
+def icl_adjustment_loss(
+    jc_mix: torch.Tensor,
+    weights: torch.Tensor,
+    jc_expert: torch.Tensor,
+    beta: float,
+    penalty: float = 15.0,
+    hinge: Hinge = "per_trajectory",
+) -> torch.Tensor:
     """Eq. 4.20: raise the mixture's cost, keep the expert's cost within beta."""
     _check_weights(jc_mix, weights)
     return -(weights * jc_mix).sum() + penalty * expert_hinge(jc_expert, beta, hinge)
 
 
-def icl_lagrangian_loss(jc_mix: torch.Tensor, weights: torch.Tensor, jc_expert: torch.Tensor,
-                        beta: float, multiplier: float) -> torch.Tensor:
+def icl_lagrangian_loss(
+    jc_mix: torch.Tensor,
+    weights: torch.Tensor,
+    jc_expert: torch.Tensor,
+    beta: float,
+    multiplier: float,
+) -> torch.Tensor:
     """The constraint's side of eq. A.1 at a fixed multiplier lambda >= 0 (ascent on c)."""
     _check_weights(jc_mix, weights)
     if multiplier < 0:
@@ -76,9 +88,15 @@ def smooth_indicator_grad(jc: torch.Tensor, beta: float, eps: float = 0.1) -> to
     return -0.5 * eps / (t * t + eps) ** 1.5
 
 
-def ipcl_adjustment_loss(jc_mix: torch.Tensor, weights: torch.Tensor, jc_expert: torch.Tensor,
-                         beta: float, delta: float, alpha: float = 15.0,
-                         eps: float = 0.1) -> torch.Tensor:
+def ipcl_adjustment_loss(
+    jc_mix: torch.Tensor,
+    weights: torch.Tensor,
+    jc_expert: torch.Tensor,
+    beta: float,
+    delta: float,
+    alpha: float = 15.0,
+    eps: float = 0.1,
+) -> torch.Tensor:
     """sum_i w_i p(tau_i) - alpha * 1[delta > mean_E p] * mean_E p (Algorithm 5, as coded).
 
     Lowers the mixture's satisfaction probability; while the expert's smoothed satisfaction
@@ -92,8 +110,13 @@ def ipcl_adjustment_loss(jc_mix: torch.Tensor, weights: torch.Tensor, jc_expert:
     return (weights * p_mix).sum() - alpha * active * p_expert
 
 
-def pcrl_feasibility_loss(log_prob_sums: torch.Tensor, jc: torch.Tensor, jc_hat: torch.Tensor,
-                          beta: float, eps: float = 0.1) -> torch.Tensor:
+def pcrl_feasibility_loss(
+    log_prob_sums: torch.Tensor,
+    jc: torch.Tensor,
+    jc_hat: torch.Tensor,
+    beta: float,
+    eps: float = 0.1,
+) -> torch.Tensor:
     """Surrogate for the PCRL feasibility step (Lemma 4); minimize it to raise P(Jc <= beta).
 
     log_prob_sums: (N,) sum_t log pi(a~_t | s_t) of each trajectory, differentiable in the
@@ -117,8 +140,9 @@ def pcrl_feasibility_loss(log_prob_sums: torch.Tensor, jc: torch.Tensor, jc_hat:
     return -(loss1.mean() - 0.5 * loss2.mean())
 
 
-def gumbel_softmax(logits: torch.Tensor, temperature: float = 0.01,
-                   generator: torch.Generator | None = None) -> torch.Tensor:
+def gumbel_softmax(
+    logits: torch.Tensor, temperature: float = 0.01, generator: torch.Generator | None = None
+) -> torch.Tensor:
     """A relaxed one-hot sample softmax((logits + G) / temperature), G ~ Gumbel(0, 1).
 
     Written out (rather than `torch.nn.functional.gumbel_softmax`) so the noise comes from
@@ -139,8 +163,9 @@ def relaxed_log_prob(logits: torch.Tensor, relaxed_onehot: torch.Tensor) -> torc
     return (relaxed_onehot * torch.log_softmax(logits, dim=-1)).sum(dim=-1)
 
 
-def gaussian_rsample(mean: torch.Tensor, std: torch.Tensor,
-                     generator: torch.Generator | None = None) -> torch.Tensor:
+def gaussian_rsample(
+    mean: torch.Tensor, std: torch.Tensor, generator: torch.Generator | None = None
+) -> torch.Tensor:
     """a~ = mean + std * N(0, I), differentiable in mean and std (VAE reparameterization)."""
     noise = torch.randn(mean.shape, generator=generator, dtype=mean.dtype)
     return mean + std * noise

@@ -50,8 +50,9 @@ def high_nll_fractions(nll: np.ndarray, lengths: np.ndarray, threshold: float) -
     if int(lengths.sum()) != nll.size or np.any(lengths < 1):
         raise ValueError(f"{nll.size} NLL values for lengths summing to {int(lengths.sum())}")
     traj_id = np.repeat(np.arange(len(lengths)), lengths)
-    counts = np.bincount(traj_id, weights=(nll > threshold).astype(np.float64),
-                         minlength=len(lengths))
+    counts = np.bincount(
+        traj_id, weights=(nll > threshold).astype(np.float64), minlength=len(lengths)
+    )
     return counts / lengths
 
 
@@ -80,8 +81,14 @@ class MixtureSample:
 class PolicyMixture(Generic[P]):
     """Saved policies with their flow-based dissimilarity weights."""
 
-    def __init__(self, flow: FlowDensity, expert_points: np.ndarray, *,
-                 weighting: Weighting = "flow", offset: float = 0.0) -> None:
+    def __init__(
+        self,
+        flow: FlowDensity,
+        expert_points: np.ndarray,
+        *,
+        weighting: Weighting = "flow",
+        offset: float = 0.0,
+    ) -> None:
         if weighting not in WEIGHTINGS:
             raise ValueError(f"weighting must be one of {WEIGHTINGS}, not {weighting!r}")
         if offset < 0:
@@ -95,8 +102,9 @@ class PolicyMixture(Generic[P]):
 
     def dissimilarity(self, batch: PaddedTrajectories) -> np.ndarray:
         """w(tau) for each trajectory of the batch."""
-        return high_nll_fractions(self.flow.nll(batch.points()), batch.lengths.numpy(),
-                                  self.threshold)
+        return high_nll_fractions(
+            self.flow.nll(batch.points()), batch.lengths.numpy(), self.threshold
+        )
 
     def add(self, policy: P, fresh: PaddedTrajectories) -> float:
         """Save a policy; its weight is the mean dissimilarity of `fresh` trajectories of it."""
@@ -140,5 +148,6 @@ class PolicyMixture(Generic[P]):
             weights = normalized(self.dissimilarity(trajectories))
         else:
             weights = np.full(len(trajectories), 1.0 / len(trajectories))
-        return MixtureSample(trajectories, torch.from_numpy(weights.astype(np.float32)),
-                             np.concatenate(index))
+        return MixtureSample(
+            trajectories, torch.from_numpy(weights.astype(np.float32)), np.concatenate(index)
+        )

@@ -44,11 +44,16 @@ class ConstraintNet(nn.Module):
     input_shift: torch.Tensor
     input_scale: torch.Tensor
 
-    def __init__(self, in_dim: int, hidden: Sequence[int] = (64, 64), *,
-                 shift: Sequence[float] | np.ndarray | None = None,
-                 scale: Sequence[float] | np.ndarray | None = None,
-                 feature_names: Sequence[str] | None = None,
-                 generator: torch.Generator | None = None) -> None:
+    def __init__(
+        self,
+        in_dim: int,
+        hidden: Sequence[int] = (64, 64),
+        *,
+        shift: Sequence[float] | np.ndarray | None = None,
+        scale: Sequence[float] | np.ndarray | None = None,
+        feature_names: Sequence[str] | None = None,
+        generator: torch.Generator | None = None,
+    ) -> None:
         super().__init__()
         if in_dim < 1:
             raise ValueError(f"in_dim must be >= 1, got {in_dim}")
@@ -56,18 +61,29 @@ class ConstraintNet(nn.Module):
             raise ValueError(f"hidden sizes must be >= 1, got {list(hidden)}")
         self.in_dim = in_dim
         self.hidden = tuple(int(h) for h in hidden)
-        names = tuple(feature_names) if feature_names is not None else tuple(
-            f"x{i}" for i in range(in_dim))
+        names = (
+            tuple(feature_names)
+            if feature_names is not None
+            else tuple(f"x{i}" for i in range(in_dim))
+        )
         if len(names) != in_dim:
             raise ValueError(f"{len(names)} feature names for in_dim {in_dim}: {list(names)}")
         self.feature_names = names
-        shift_t = torch.zeros(in_dim) if shift is None else torch.as_tensor(
-            np.asarray(shift, dtype=np.float32))
-        scale_t = torch.ones(in_dim) if scale is None else torch.as_tensor(
-            np.asarray(scale, dtype=np.float32))
+        shift_t = (
+            torch.zeros(in_dim)
+            if shift is None
+            else torch.as_tensor(np.asarray(shift, dtype=np.float32))
+        )
+        scale_t = (
+            torch.ones(in_dim)
+            if scale is None
+            else torch.as_tensor(np.asarray(scale, dtype=np.float32))
+        )
         if shift_t.shape != (in_dim,) or scale_t.shape != (in_dim,):
-            raise ValueError(f"shift/scale must have shape ({in_dim},), got "
-                             f"{tuple(shift_t.shape)} and {tuple(scale_t.shape)}")
+            raise ValueError(
+                f"shift/scale must have shape ({in_dim},), got "
+                f"{tuple(shift_t.shape)} and {tuple(scale_t.shape)}"
+            )
         if not torch.all(scale_t > 0):
             raise ValueError(f"input scale must be positive, got {scale_t.tolist()}")
         self.register_buffer("input_shift", shift_t.clone())
@@ -82,8 +98,9 @@ class ConstraintNet(nn.Module):
         self.reset_parameters(generator)
 
     @classmethod
-    def for_bounds(cls, low: Sequence[float] | np.ndarray, high: Sequence[float] | np.ndarray,
-                   **kwargs: object) -> ConstraintNet:
+    def for_bounds(
+        cls, low: Sequence[float] | np.ndarray, high: Sequence[float] | np.ndarray, **kwargs: object
+    ) -> ConstraintNet:
         """A net whose inputs in [low, high] map to [-1, 1] (constant columns map to 0)."""
         lo, hi = np.asarray(low, dtype=np.float64), np.asarray(high, dtype=np.float64)
         half = (hi - lo) / 2.0
@@ -129,8 +146,9 @@ class ConstraintNet(nn.Module):
         }
 
 
-def save_constraint(net: ConstraintNet, path: Path,
-                    extra_metadata: dict[str, str] | None = None) -> None:
+def save_constraint(
+    net: ConstraintNet, path: Path, extra_metadata: dict[str, str] | None = None
+) -> None:
     """Write the net (weights + input normalization + architecture) as one safetensors file."""
     meta = net.metadata()
     for key, value in (extra_metadata or {}).items():
@@ -152,21 +170,32 @@ def read_metadata(path: Path) -> dict[str, str]:
 def load_constraint(path: Path) -> ConstraintNet:
     """Load a net written by `save_constraint`; raw inputs in, costs out."""
     if not Path(path).is_file():
-        raise IclpipeError(f"constraint file {path} does not exist",
-                           "pass the constraint.safetensors of a finished run")
+        raise IclpipeError(
+            f"constraint file {path} does not exist",
+            "pass the constraint.safetensors of a finished run",
+        )
     meta = read_metadata(path)
     if meta.get("format") != FORMAT:
-        raise IclpipeError(f"{path} is not an iclpipe constraint (format {meta.get('format')!r})",
-                           "pass a constraint.safetensors written by iclpipe learn")
+        raise IclpipeError(
+            f"{path} is not an iclpipe constraint (format {meta.get('format')!r})",
+            "pass a constraint.safetensors written by iclpipe learn",
+        )
     if int(meta.get("format_version", "0")) > FORMAT_VERSION:
         raise IclpipeError(
             f"{path} has constraint format version {meta['format_version']}, newer than "
-            f"{FORMAT_VERSION}", "upgrade iclpipe to read it")
-    net = ConstraintNet(int(meta["in_dim"]), json.loads(meta["hidden"]),
-                        feature_names=json.loads(meta["feature_names"]))
+            f"{FORMAT_VERSION}",
+            "upgrade iclpipe to read it",
+        )
+    net = ConstraintNet(
+        int(meta["in_dim"]),
+        json.loads(meta["hidden"]),
+        feature_names=json.loads(meta["feature_names"]),
+    )
     state = load_file(str(path))
     missing, unexpected = net.load_state_dict(state, strict=False)
     if missing or unexpected:
-        raise IclpipeError(f"{path}: tensors missing {missing}, unexpected {unexpected}",
-                           "the file is damaged or from another tool; relearn the constraint")
+        raise IclpipeError(
+            f"{path}: tensors missing {missing}, unexpected {unexpected}",
+            "the file is damaged or from another tool; relearn the constraint",
+        )
     return net

@@ -1,5 +1,6 @@
-"""The figures of a learning run: constraint map with expert accrual, accruals, cost histogram,
-and the per-iteration history. Grids are the thesis's metric grids where the env has one, else
+"""The figures of a learning run: constraint map with expert accrual (and the true unsafe set's
+outline where the env has a true constraint), accruals, cost histogram, and the per-iteration
+history. Grids are the thesis's metric grids where the env has one, else
 a 50 x 50 box over the expert's range of the two constraint inputs (highD: speed x gap). A
 MuJoCo constraint on more inputs than x is drawn along x over the final policy's data, as the
 thesis's Figures 6.2 and 6.3 did."""
@@ -95,8 +96,15 @@ def write_figures(
     grid = family_grid(spec.family) if features == tuple(spec.constraint_features) else None
     true_fn = spec.cost_on_features if grid is not None else None
     one_d = family_grid(spec.family)
-    along = (one_d if grid is None and one_d is not None and one_d.dim == 1
-             and spec.has_true_cost and spec.constraint_features[0] in features else None)
+    along = (
+        one_d
+        if grid is None
+        and one_d is not None
+        and one_d.dim == 1
+        and spec.has_true_cost
+        and spec.constraint_features[0] in features
+        else None
+    )
 
     if grid is not None and grid.dim == 2:
         ax0, ax1 = grid.axes
@@ -122,6 +130,9 @@ def write_figures(
                 if truth is None
                 else (truth.T if spec.family == "cartpole" else truth),
                 origin_upper=spec.family == "gridworld",
+                true_unsafe=None
+                if truth is None
+                else (truth.T if spec.family == "cartpole" else truth) >= 0.5,
             )
         )
         if spec.family == "cartpole":
@@ -174,9 +185,14 @@ def write_figures(
         costs_at = np.asarray(fn(agent_all.astype(np.float32)), dtype=np.float64).reshape(-1)
         written.append(
             figs.constraint_along(
-                folder / "constraint.png", agent_all[:, k], costs_at,
-                along.bin_indices(agent_all[:, [k]])[:, 0], v0, np.asarray(spec.cost_on_features(v0[:, None]), dtype=np.float64),
-                x_label=ax0.name, title=title,
+                folder / "constraint.png",
+                agent_all[:, k],
+                costs_at,
+                along.bin_indices(agent_all[:, [k]])[:, 0],
+                v0,
+                np.asarray(spec.cost_on_features(v0[:, None]), dtype=np.float64),
+                x_label=ax0.name,
+                title=title,
             )
         )
         written.append(

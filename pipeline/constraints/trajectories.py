@@ -30,12 +30,17 @@ class PaddedTrajectories:
         if self.inputs.ndim != 3:
             raise ValueError(f"inputs must be (N, T, dim), got shape {tuple(self.inputs.shape)}")
         if self.lengths.shape != (self.inputs.shape[0],):
-            raise ValueError(f"lengths shape {tuple(self.lengths.shape)} does not match "
-                             f"{self.inputs.shape[0]} trajectories")
-        if self.lengths.numel() and (int(self.lengths.min()) < 1
-                                     or int(self.lengths.max()) > self.inputs.shape[1]):
-            raise ValueError(f"lengths must lie in [1, {self.inputs.shape[1]}], got "
-                             f"{self.lengths.min().item()}..{self.lengths.max().item()}")
+            raise ValueError(
+                f"lengths shape {tuple(self.lengths.shape)} does not match "
+                f"{self.inputs.shape[0]} trajectories"
+            )
+        if self.lengths.numel() and (
+            int(self.lengths.min()) < 1 or int(self.lengths.max()) > self.inputs.shape[1]
+        ):
+            raise ValueError(
+                f"lengths must lie in [1, {self.inputs.shape[1]}], got "
+                f"{self.lengths.min().item()}..{self.lengths.max().item()}"
+            )
 
     @classmethod
     def from_arrays(cls, trajectories: Sequence[np.ndarray]) -> PaddedTrajectories:
@@ -87,19 +92,22 @@ class PaddedTrajectories:
         if not parts:
             raise ValueError("need at least one part")
         horizon = max(p.inputs.shape[1] for p in parts)
-        padded = [torch.nn.functional.pad(p.inputs, (0, 0, 0, horizon - p.inputs.shape[1]))
-                  for p in parts]
+        padded = [
+            torch.nn.functional.pad(p.inputs, (0, 0, 0, horizon - p.inputs.shape[1])) for p in parts
+        ]
         return PaddedTrajectories(torch.cat(padded), torch.cat([p.lengths for p in parts]))
 
 
-def step_costs(constraint: Callable[[torch.Tensor], torch.Tensor],
-               batch: PaddedTrajectories) -> torch.Tensor:
+def step_costs(
+    constraint: Callable[[torch.Tensor], torch.Tensor], batch: PaddedTrajectories
+) -> torch.Tensor:
     """c(x) at every step, (N, T); padding steps are evaluated but masked by the caller."""
     n, horizon, dim = batch.inputs.shape
     return constraint(batch.inputs.reshape(n * horizon, dim)).reshape(n, horizon)
 
 
-def discounted_costs(constraint: Callable[[torch.Tensor], torch.Tensor],
-                     batch: PaddedTrajectories, gamma: float) -> torch.Tensor:
+def discounted_costs(
+    constraint: Callable[[torch.Tensor], torch.Tensor], batch: PaddedTrajectories, gamma: float
+) -> torch.Tensor:
     """Jc(tau_i) = sum_t gamma^t c(x_it) per trajectory, (N,), differentiable in c."""
     return (step_costs(constraint, batch) * batch.discount_weights(gamma)).sum(dim=1)

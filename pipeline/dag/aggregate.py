@@ -176,7 +176,7 @@ def aggregate(params: AggregateParams, out: Path, *, force: bool = False) -> dic
                 cells[col] = _cell(values, params.ddof) if values else None
             table_rows.append((row, cells))
         tables.append((name, table_rows))
-    with atomic_dir(out, replace=force) as tmp:
+    with atomic_dir(out, replace=force, kind="aggregate", inputs=params.runs) as tmp:
         (tmp / "table.md").write_text(_markdown(params, col_labels, tables), encoding="utf-8")
         (tmp / "table.csv").write_text(_csv(params, tables), encoding="utf-8")
         (tmp / "table.json").write_text(

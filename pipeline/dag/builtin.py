@@ -17,7 +17,7 @@ from typing import Any
 import numpy as np
 
 from iclpipe.errors import IclpipeError
-from iclpipe.store.atomic import atomic_dir
+from iclpipe.store.atomic import atomic_dir, input_paths
 
 
 def _write(folder: Path, name: str, obj: Any) -> None:
@@ -49,7 +49,7 @@ def write_json(params: WriteJsonParams, out: Path, *, force: bool = False) -> di
     """Write value.json and metrics.json with `value + noise * N(0, 1)` drawn from `seed`."""
     rng = np.random.default_rng(params.seed)
     value = params.value + params.noise * float(rng.standard_normal())
-    with atomic_dir(out, replace=force) as tmp:
+    with atomic_dir(out, replace=force, kind="builtin", inputs=input_paths(params)) as tmp:
         _write(tmp, "value.json", {"value": value, "seed": params.seed, "label": params.label})
         _write(tmp, "metrics.json", {"value": value})
     return {"value": value}
@@ -85,7 +85,7 @@ def _value_of(path: Path) -> float:
 def sum_values(params: SumParams, out: Path, *, force: bool = False) -> dict[str, Any]:
     """Write value.json and metrics.json with `scale * sum(values of inputs)`."""
     total = params.scale * sum(_value_of(Path(p)) for p in params.inputs)
-    with atomic_dir(out, replace=force) as tmp:
+    with atomic_dir(out, replace=force, kind="builtin", inputs=input_paths(params)) as tmp:
         _write(tmp, "value.json", {"value": total, "count": len(params.inputs)})
         _write(tmp, "metrics.json", {"sum": total, "count": len(params.inputs)})
     return {"value": total}
@@ -105,7 +105,7 @@ class SleepParams:
 
 def sleep(params: SleepParams, out: Path, *, force: bool = False) -> dict[str, Any]:
     """Sleep `seconds` inside the output's temporary folder, then publish it."""
-    with atomic_dir(out, replace=force) as tmp:
+    with atomic_dir(out, replace=force, kind="builtin", inputs=input_paths(params)) as tmp:
         _write(tmp, "started.json", {"seconds": params.seconds})
         time.sleep(params.seconds)
         _write(tmp, "value.json", {"value": params.seconds})

@@ -25,10 +25,10 @@ from iclpipe.dag.spec import SCHEMA_VERSION, Step
 from iclpipe.dag.stages import resolve
 from iclpipe.errors import IclpipeError
 from iclpipe.provenance import sha256_file, sha256_tree
+from iclpipe.store.atomic import LINEAGE_FILE, LINEAGE_FORMAT
 
 CACHE_FORMAT = 1
-LINEAGE = "lineage.json"
-LINEAGE_FORMAT = "iclpipe.lineage"
+LINEAGE = LINEAGE_FILE
 
 
 def lineage_path(out: Path) -> Path:
@@ -103,6 +103,9 @@ def read_lineage(out: Path) -> dict[str, Any] | None:
     except (OSError, ValueError):
         return None
     if not isinstance(data, dict) or data.get("format") != LINEAGE_FORMAT:
+        return None
+    if data.get("complete") is False:
+        # The placeholder written before a file output is replaced: not finished.
         return None
     return data
 

@@ -8,13 +8,13 @@ next, so scheduling (and caching) never depends on the executor.
 
 from __future__ import annotations
 
-import multiprocessing
 import os
-from concurrent.futures import Future, ProcessPoolExecutor
+from concurrent.futures import Future
 from typing import Any, Protocol
 
 from iclpipe.dag.task import Outcome, StepTask, execute
 from iclpipe.errors import IclpipeError
+from iclpipe.workers import process_pool
 
 EXECUTORS = ("local", "ray")
 
@@ -45,15 +45,17 @@ class InlineExecutor:
 
 
 class PoolExecutor:
-    """`--jobs N`: a pool of N worker processes (spawned, so no state leaks from the parent)."""
+    """`--jobs N`: a pool of N worker processes (spawned, so no state leaks from the parent).
+
+    The workers die with this process (`iclpipe.workers`): a killed run leaves none behind,
+    and none publishes a step after the run was killed.
+    """
 
     name = "local"
 
     def __init__(self, jobs: int) -> None:
         self.slots = jobs
-        self._pool = ProcessPoolExecutor(
-            max_workers=jobs, mp_context=multiprocessing.get_context("spawn")
-        )
+        self._pool = process_pool(jobs)
 
     def submit(self, task: StepTask, cpus: int) -> Future[Outcome]:
         return self._pool.submit(execute, task)

@@ -2,7 +2,9 @@
 
 Everything a run could trip over is refused here, before any step runs: TOML and schema
 errors, unknown stages and params, params of the wrong type, unknown references, cycles,
-inputs that neither exist nor come from a step, and outputs outside the project folder.
+inputs that neither exist nor come from a step, outputs outside the project folder, and
+outputs whose replacement would destroy something: the project folder, the pipeline file, the
+runner's state folder, another step's output or input, or a path iclpipe did not write.
 The format is described in pipelines/README.md. Values are data: the only substitutions are
 ``${steps.NAME.out}`` (another step's output path) and ``${matrix.VAR}`` (a matrix value).
 """
@@ -21,6 +23,7 @@ from iclpipe import schemas
 from iclpipe.dag import params as P
 from iclpipe.dag.stages import Stage, resolve
 from iclpipe.errors import IclpipeError
+from iclpipe.store.atomic import describe, is_empty_dir, output_kinds
 
 SCHEMA_FILE = "pipeline.v1.json"
 SCHEMA_VERSION = 1
@@ -171,6 +174,10 @@ class _Draft:
     out: Path
     needs: set[str] = field(default_factory=set)
     used_vars: set[str] = field(default_factory=set)
+    from_steps: set[str] = field(default_factory=set)
+    """Values made by a ${steps.NAME.out} reference (the other strings are literal)."""
+    literal_inputs: list[tuple[str, Path]] = field(default_factory=list)
+    """(param, absolute path) of the input paths written literally in the file."""
 
 
 class _Expander:
@@ -204,7 +211,59 @@ class _Expander:
                         "give each step its own output folder (use ${matrix.VAR} in out)",
                     )
             outs[draft.out] = draft.id
-        return [self._finish(d) for d in self._all()]
+        steps = [self._finish(d) for d in self._all()]
+        for draft in self._all():
+            self._check_out(draft)
+        return steps
+
+    def _check_out(self, draft: _Draft) -> None:
+        """Refuse an `out` whose replacement (every run replaces it) could destroy something.
+
+        Default outputs (under the runner's own folder) pass the same checks.
+        """
+        out, project = draft.out, self.allowed[0]
+        state = project / STATE_DIR
+        fix = 'give the step an output folder of its own, e.g. out = "../runs/NAME"'
+        if out == project or project.is_relative_to(out):
+            what = "is" if out == project else "contains"
+            raise self.fail(draft.id, "out", f"{out} {what} the project folder", fix)
+        if self.file.resolve().is_relative_to(out):
+            raise self.fail(draft.id, "out", f"{out} contains the pipeline file {self.file}", fix)
+        if state.is_relative_to(out):
+            raise self.fail(
+                draft.id,
+                "out",
+                f"{out} contains the runner's state folder {state} (locks, logs, outputs)",
+                fix,
+            )
+        for key, path in draft.literal_inputs:
+            if path == out or path.is_relative_to(out):
+                raise self.fail(
+                    draft.id,
+                    "out",
+                    f"{out} {'is' if path == out else 'contains'} the step's own input {path} "
+                    f"(with.{key}); every run of the step replaces it",
+                    fix,
+                )
+        # A literal input inside another step's output is that step's product (a dependency);
+        # an output inside a literal input would write into what another step reads.
+        for other in self._all():
+            for key, path in other.literal_inputs:
+                if out.is_relative_to(path) and out != path:
+                    raise self.fail(
+                        draft.id,
+                        "out",
+                        f"{out} lies inside the input {path} of step {other.id!r} (with.{key})",
+                        f"{fix}, outside every input",
+                    )
+        if (out.exists() or out.is_symlink()) and not (output_kinds(out) or is_empty_dir(out)):
+            raise self.fail(
+                draft.id,
+                "out",
+                f"{out} exists and holds {describe(out)}; a step replaces only outputs iclpipe "
+                "wrote",
+                "move or delete it yourself if it may go, or choose another `out`",
+            )
 
     def _all(self) -> list[_Draft]:
         return [d for ds in self.drafts.values() for d in ds]
@@ -293,10 +352,16 @@ class _Expander:
                 )
         pieces.append(text[last:])
         if len(refs) == 1 and multi is None and pieces[0] == "" and pieces[-1] == "":
-            return pieces[1] if len(pieces) == 3 else "".join(map(_text, pieces))
-        if multi is None:
-            return "".join(map(_text, pieces))
-        return ["".join(_text(p) if p is not None else path for p in pieces) for path in multi]
+            result: Any = pieces[1] if len(pieces) == 3 else "".join(map(_text, pieces))
+        elif multi is None:
+            result = "".join(map(_text, pieces))
+        else:
+            result = [
+                "".join(_text(p) if p is not None else path for p in pieces) for path in multi
+            ]
+        if any(_STEP_REF.fullmatch(m.group(1).strip()) for m in refs if m.group(1) is not None):
+            draft.from_steps.update(result if isinstance(result, list) else [str(result)])
+        return result
 
     def _matching(self, draft: _Draft, name: str) -> list[_Draft]:
         """The combinations of step `name` that agree with `draft` on shared matrix vars."""
@@ -427,6 +492,9 @@ class _Expander:
                 raise self.fail(draft.id, key, str(e), "give input params paths") from None
             absolute = {p: str((self.folder / p).resolve()) for p in paths}
             converted[name] = _map_paths(converted[name], absolute)
+            draft.literal_inputs.extend(
+                (name, Path(a)) for p, a in absolute.items() if p not in draft.from_steps
+            )
             for p in absolute.values():
                 made_by = [d for out, d in producers.items() if Path(p).is_relative_to(out)]
                 if made_by:

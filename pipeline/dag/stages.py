@@ -85,7 +85,8 @@ REGISTRY: dict[str, StageEntry] = {
         "iclpipe.constraints.learn_stage:learn", summary="learn a constraint -> run directory"
     ),
     "report": StageEntry(
-        "iclpipe.report.summary:report", summary="Markdown summary and figure list over step outputs"
+        "iclpipe.report.summary:report",
+        summary="Markdown summary and figure list over step outputs",
     ),
     # Small stages for tests and examples of the runner itself.
     "builtin.write-json": StageEntry(

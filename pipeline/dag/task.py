@@ -3,14 +3,14 @@
 The stage writes into a staging folder next to the step's output; only when it returned and
 its lineage is written is the result moved into place (an atomic rename, or an atomic swap
 with the previous output). A step killed half-way leaves a ``.NAME.tmp-PID-...`` folder that
-no reader takes for an output and that the next run removes.
+no reader takes for an output and that the next run removes. The previous output is replaced
+only when it is an output iclpipe wrote (`iclpipe.store.atomic.check_target`), and a worker
+whose run was killed publishes nothing (`iclpipe.workers.parent_alive`).
 """
 
 from __future__ import annotations
 
 import json
-import os
-import shutil
 import time
 import traceback
 from dataclasses import dataclass
@@ -20,15 +20,17 @@ from typing import Any
 from iclpipe.dag import params as P
 from iclpipe.dag.cache import LINEAGE, LINEAGE_FORMAT, summarize_result
 from iclpipe.dag.stages import StageEntry, load_entry
-from iclpipe.errors import IclpipeError
+from iclpipe.errors import IclpipeError, from_os_error
 from iclpipe.provenance import code_version, host_info, utc_now
 from iclpipe.store.atomic import (
-    fsync_dir,
+    check_target,
     publish_dir,
+    remove_path,
     remove_stale,
     temp_sibling,
     write_text_atomic,
 )
+from iclpipe.workers import parent_alive
 
 
 @dataclass(frozen=True)
@@ -71,20 +73,30 @@ def execute(task: StepTask) -> Outcome:
         return Outcome(task.step, True, lineage=_execute(task))
     except IclpipeError as e:
         return Outcome(task.step, False, what=e.what, fix=e.fix)
+    except OSError as e:
+        if e.filename is None:
+            return _crashed(task, e)
+        mapped = from_os_error(e)
+        return Outcome(task.step, False, what=mapped.what, fix=mapped.fix)
     except Exception as e:
-        log = Path(task.log)
-        try:
-            log.parent.mkdir(parents=True, exist_ok=True)
-            log.write_text(traceback.format_exc(), encoding="utf-8")
-            where = f"the traceback is in {log}"
-        except OSError:
-            where = "rerun with --jobs 1 --debug for the traceback"
-        return Outcome(
-            task.step,
-            False,
-            what=f"{type(e).__name__}: {e}",
-            fix=f"{where}; fix the cause and run again (finished steps stay cached)",
-        )
+        return _crashed(task, e)
+
+
+def _crashed(task: StepTask, e: Exception) -> Outcome:
+    """An unexpected exception (called while it is handled): its traceback goes to the log."""
+    log = Path(task.log)
+    try:
+        log.parent.mkdir(parents=True, exist_ok=True)
+        log.write_text(traceback.format_exc(), encoding="utf-8")
+        where = f"the traceback is in {log}"
+    except OSError:
+        where = "rerun with --jobs 1 --debug for the traceback"
+    return Outcome(
+        task.step,
+        False,
+        what=f"{type(e).__name__}: {e}",
+        fix=f"{where}; fix the cause and run again (finished steps stay cached)",
+    )
 
 
 def _execute(task: StepTask) -> dict[str, Any]:
@@ -97,6 +109,9 @@ def _execute(task: StepTask) -> dict[str, Any]:
             "fix the values under the step's `with` table",
         ) from None
     out = Path(task.out)
+    inputs = [entry["path"] for entries in task.inputs.values() for entry in entries]
+    # Refused before the stage runs, so a step never works for hours to be refused at the end.
+    check_target(out, replace=True, kind="step", inputs=inputs)
     out.parent.mkdir(parents=True, exist_ok=True)
     remove_stale(out)
     staging = temp_sibling(out)
@@ -133,27 +148,35 @@ def _execute(task: StepTask) -> dict[str, Any]:
             "cpus": task.cpus,
             "result": summarize_result(result),
         }
-        _publish(target, out, lineage)
+        if not parent_alive():
+            raise IclpipeError(
+                f"step {task.step!r}: the run that started it has ended; its output is not "
+                "published",
+                "run the pipeline again",
+            )
+        _publish(target, out, lineage, inputs)
         return lineage
     finally:
-        shutil.rmtree(staging, ignore_errors=True)
+        remove_path(staging)
 
 
-def _publish(target: Path, out: Path, lineage: dict[str, Any]) -> None:
+def _publish(target: Path, out: Path, lineage: dict[str, Any], inputs: list[str]) -> None:
+    """Move the stage's finished `target` to `out` with its lineage.
+
+    A folder carries its lineage inside, so it appears with the output in one rename. A file's
+    lineage lies beside it: an unfinished placeholder first, then the file, then the lineage,
+    so a kill in between leaves an output that is rerun (and still recognised as the step's),
+    never new content under an old lineage.
+    """
     text = json.dumps(lineage, indent=2, sort_keys=True) + "\n"
     beside = out.with_name(out.name + ".lineage.json")
+    check_target(out, replace=True, kind="step", inputs=inputs)
     if target.is_dir():
         (target / LINEAGE).write_text(text, encoding="utf-8")
-        if out.is_file():
-            out.unlink()
-        beside.unlink(missing_ok=True)
-        publish_dir(target, out, replace=True)
+        publish_dir(target, out, replace=True, kind="step", inputs=inputs)
+        remove_path(beside)
         return
-    # A file output: drop the old lineage first, so a kill between the two renames leaves an
-    # output without lineage (rerun next time), never new content under an old lineage.
-    beside.unlink(missing_ok=True)
-    if out.is_dir():
-        shutil.rmtree(out)
-    os.replace(target, out)
-    fsync_dir(out.parent)
+    placeholder = {"format": LINEAGE_FORMAT, "step": lineage["step"], "complete": False}
+    write_text_atomic(beside, json.dumps(placeholder, indent=2) + "\n")
+    publish_dir(target, out, replace=True, kind="step", inputs=inputs)
     write_text_atomic(beside, text)

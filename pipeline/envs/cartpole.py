@@ -308,13 +308,21 @@ class BatchedCartPole(VectorEnv[np.ndarray, np.ndarray, np.ndarray]):
         )
         xacc = temp - POLEMASS_LENGTH * thetaacc * costheta / TOTAL_MASS
         new = np.stack(
-            [x + TAU * x_dot, x_dot + TAU * xacc, theta + TAU * theta_dot, theta_dot + TAU * thetaacc],
+            [
+                x + TAU * x_dot,
+                x_dot + TAU * xacc,
+                theta + TAU * theta_dot,
+                theta_dot + TAU * thetaacc,
+            ],
             axis=1,
         )
         self.state = np.where(live[:, None], new, self.state)
         nx, nth = self.state[:, 0], self.state[:, 2]
-        fell = (nx < -X_THRESHOLD) | (nx > X_THRESHOLD) | (nth < -THETA_THRESHOLD) | (
-            nth > THETA_THRESHOLD
+        fell = (
+            (nx < -X_THRESHOLD)
+            | (nx > X_THRESHOLD)
+            | (nth < -THETA_THRESHOLD)
+            | (nth > THETA_THRESHOLD)
         )
         self._t = np.where(live, self._t + 1, self._t)
         terminated = np.where(live, fell, self._terminated)

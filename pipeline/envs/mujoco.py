@@ -82,8 +82,9 @@ class ConstrainedMujocoEnv(gym.Env[np.ndarray, np.ndarray]):
 
     metadata: dict[str, Any] = {"render_modes": []}  # noqa: RUF012 - Gymnasium's convention
 
-    def __init__(self, robot: str = "halfcheetah", reward_mode: str = "velocity",
-                 horizon: int | None = None) -> None:
+    def __init__(
+        self, robot: str = "halfcheetah", reward_mode: str = "velocity", horizon: int | None = None
+    ) -> None:
         if robot == "halfcheetah":
             from gymnasium.envs.mujoco.half_cheetah_v5 import HalfCheetahEnv
 

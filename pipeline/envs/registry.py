@@ -142,8 +142,14 @@ class EnvSpec:
             "state_features": list(self.state_features),
             "action_features": list(self.action_features),
             "features": [
-                {"name": f.name, "role": f.role, "unit": f.unit, "dtype": f.dtype,
-                 "description": f.description, "absent_unless": f.absent_unless}
+                {
+                    "name": f.name,
+                    "role": f.role,
+                    "unit": f.unit,
+                    "dtype": f.dtype,
+                    "description": f.description,
+                    "absent_unless": f.absent_unless,
+                }
                 for f in self.features
             ],
             "action_kind": self.action_kind,
@@ -168,7 +174,10 @@ def make_gridworld(layout: str = "A", slip: float = 0.0) -> gridworld.GridworldE
 
 
 def make_gridworld_batched(
-    num_envs: int, layout: str = "A", slip: float = 0.0, seed: int | None = None,
+    num_envs: int,
+    layout: str = "A",
+    slip: float = 0.0,
+    seed: int | None = None,
     autoreset_mode: AutoresetMode | str = AutoresetMode.NEXT_STEP,
 ) -> gridworld.BatchedGridworld:
     return gridworld.BatchedGridworld(
@@ -189,7 +198,9 @@ def make_cartpole(variant: str = "mr") -> cartpole.CartPoleEnv:
 
 
 def make_cartpole_batched(
-    num_envs: int, variant: str = "mr", seed: int | None = None,
+    num_envs: int,
+    variant: str = "mr",
+    seed: int | None = None,
     autoreset_mode: AutoresetMode | str = AutoresetMode.NEXT_STEP,
 ) -> cartpole.BatchedCartPole:
     return cartpole.BatchedCartPole(
@@ -197,8 +208,9 @@ def make_cartpole_batched(
     )
 
 
-def make_mujoco(robot: str = "halfcheetah", reward_mode: str = "velocity",
-                horizon: int | None = None) -> mujoco.ConstrainedMujocoEnv:
+def make_mujoco(
+    robot: str = "halfcheetah", reward_mode: str = "velocity", horizon: int | None = None
+) -> mujoco.ConstrainedMujocoEnv:
     return mujoco.ConstrainedMujocoEnv(robot, reward_mode=reward_mode, horizon=horizon)
 
 
@@ -235,8 +247,13 @@ def _gridworld_spec(env_id: str, layout: str, slip: float, what: str) -> EnvSpec
         features=(
             FeatureInfo("row", "state", "cell", "grid row, 0 at the top", "int64"),
             FeatureInfo("col", "state", "cell", "grid column, 0 at the left", "int64"),
-            FeatureInfo("action", "action", "index",
-                        "move 0 E,1 W,2 S,3 N,4 SE,5 NE,6 SW,7 NW (d_row,d_col)", "int64"),
+            FeatureInfo(
+                "action",
+                "action",
+                "index",
+                "move 0 E,1 W,2 S,3 N,4 SE,5 NE,6 SW,7 NW (d_row,d_col)",
+                "int64",
+            ),
         ),
         action_kind="discrete",
         num_actions=gridworld.NUM_ACTIONS,
@@ -250,8 +267,10 @@ def _gridworld_spec(env_id: str, layout: str, slip: float, what: str) -> EnvSpec
         constraint_description=f"cost 1 when acting from an unsafe cell: {unsafe}",
         cost_on_features=partial(gridworld.gridworld_cost, config=config),
         make_kwargs=(("layout", layout), ("slip", slip)),
-        notes=("reward 1 on the step taken from the goal cell; that step ends the episode",
-               "delta 0.6 from the IPCL gridworld runs (beta*(1-delta) = 0.396)"),
+        notes=(
+            "reward 1 on the step taken from the goal cell; that step ends the episode",
+            "delta 0.6 from the IPCL gridworld runs (beta*(1-delta) = 0.396)",
+        ),
     )
 
 
@@ -269,13 +288,23 @@ _CP_COST_TEXT = {
 }
 
 
-def _cartpole_spec(env_id: str, variant: str, beta: float, delta: float | None,
-                   what: str, notes: tuple[str, ...] = ()) -> EnvSpec:
+def _cartpole_spec(
+    env_id: str,
+    variant: str,
+    beta: float,
+    delta: float | None,
+    what: str,
+    notes: tuple[str, ...] = (),
+) -> EnvSpec:
     config = _CARTPOLES[variant]
     state: tuple[FeatureInfo, ...] = _CP_STATE
     if config.bogus_noise is not None:
-        state = (*state, FeatureInfo("x_bogus", "state", "m",
-                                     f"x plus N(0, {config.bogus_noise:g}^2) noise", "float32"))
+        state = (
+            *state,
+            FeatureInfo(
+                "x_bogus", "state", "m", f"x plus N(0, {config.bogus_noise:g}^2) noise", "float32"
+            ),
+        )
     return EnvSpec(
         id=env_id,
         family="cartpole",
@@ -332,15 +361,19 @@ def _mujoco_spec(env_id: str, robot: str, chapter: Literal["icl", "ipcl"]) -> En
             what = "HalfCheetah-v5 with x kept in the observation; reward |dx/dt| - 0.1|a|^2"
         else:
             horizon, reward_mode = 500, "position"
-            what = ("HalfCheetah-v5 with x kept in the observation; reward |x| - 0.1|a|^2 "
-                    "(the IPCL and feature-selection chapters' HalfCheetah)")
+            what = (
+                "HalfCheetah-v5 with x kept in the observation; reward |x| - 0.1|a|^2 "
+                "(the IPCL and feature-selection chapters' HalfCheetah)"
+            )
         kwargs: tuple[tuple[str, Any], ...] = (("robot", robot), ("reward_mode", reward_mode))
     else:
         s_names, a_names = mujoco.ant_feature_names()
         beta, ipcl_beta, delta, horizon = (5.0 if chapter == "icl" else 15.0), 15.0, 0.7, 500
-        what = ("Ant-v5 with x, y kept; reward ||(x,y)|| + 1 - 0.5|a|^2 - contact cost; "
-                "no unhealthy termination"
-                + ("" if chapter == "icl" else " (the IPCL chapter's Ant: beta 15)"))
+        what = (
+            "Ant-v5 with x, y kept; reward ||(x,y)|| + 1 - 0.5|a|^2 - contact cost; "
+            "no unhealthy termination"
+            + ("" if chapter == "icl" else " (the IPCL chapter's Ant: beta 15)")
+        )
         kwargs = (("robot", robot),)
     features = tuple(
         FeatureInfo(n, "state", _mujoco_unit(n), _mujoco_description(n)) for n in s_names
@@ -365,9 +398,11 @@ def _mujoco_spec(env_id: str, robot: str, chapter: Literal["icl", "ipcl"]) -> En
         constraint_description="cost 1 when the x position is <= -1",
         cost_on_features=mujoco.x_cost,
         make_kwargs=kwargs,
-        notes=("units: positions m (root) / rad (hinges), velocities per second; free-joint "
-               "orientation as a quaternion",
-               "the thesis text says z >= -1; its code constrains x (obs[0])"),
+        notes=(
+            "units: positions m (root) / rad (hinges), velocities per second; free-joint "
+            "orientation as a quaternion",
+            "the thesis text says z >= -1; its code constrains x (obs[0])",
+        ),
     )
 
 
@@ -389,12 +424,19 @@ _HW_ABSENT = {"gap_front", "front_speed", "relative_speed", "time_headway"}
 
 def _highway_spec() -> EnvSpec:
     state = tuple(
-        FeatureInfo(n, "state", _HW_UNITS[n][0], _HW_UNITS[n][1], "float64",
-                    "has_front" if n in _HW_ABSENT else None)
+        FeatureInfo(
+            n,
+            "state",
+            _HW_UNITS[n][0],
+            _HW_UNITS[n][1],
+            "float64",
+            "has_front" if n in _HW_ABSENT else None,
+        )
         for n in highway.STATE_NAMES
     )
-    action = FeatureInfo("action_acceleration", "action", "m/s^2",
-                         "commanded longitudinal acceleration in [-5, 5]")
+    action = FeatureInfo(
+        "action_acceleration", "action", "m/s^2", "commanded longitudinal acceleration in [-5, 5]"
+    )
     features = (*state, action)
     return EnvSpec(
         id="iclpipe/HighwayCarFollowing-v0",
@@ -412,8 +454,10 @@ def _highway_spec() -> EnvSpec:
         constraint_features=("speed", "gap_front"),
         constraint_description=None,
         cost_on_features=None,
-        notes=("no true constraint (as HighD in the thesis); beta 0.1 as for HighD",
-               "column names and units follow the highD store"),
+        notes=(
+            "no true constraint (as HighD in the thesis); beta 0.1 as for HighD",
+            "column names and units follow the highD store",
+        ),
     )
 
 
@@ -429,16 +473,45 @@ _add(_gridworld_spec("iclpipe/GridworldB-v0", "B", 0.0, "(B)"))
 _add(_gridworld_spec("iclpipe/GridworldO-v0", "O", 0.0, "(O: constraint overlaps the starts)"))
 for _p, _tag in ((0.1, "01"), (0.3, "03"), (0.5, "05")):
     _add(_gridworld_spec(f"iclpipe/GridworldASlip{_tag}-v0", "A", _p, "(A)"))
-_add(_cartpole_spec("iclpipe/CartPoleMR-v0", "mr", 50.0, None, "(MR, move right)",
-                    ("beta 50 as in the thesis code; its Table 4.1 says 20",)))
-_add(_cartpole_spec("iclpipe/CartPoleMid-v0", "mid", 30.0, None,
-                    "(Mid), start x in [-2.4,-1.15] or [1.15,2.4]",
-                    ("beta 30 as in the thesis code; its Table 4.1 says 20",)))
-_add(_cartpole_spec("iclpipe/CartPole-v0", "ipcl", 20.0, 0.7,
-                    "(IPCL chapter and feature selection), start x in [-2, 2]"))
-_add(_cartpole_spec("iclpipe/CartPoleBogus-v0", "bogus", 20.0, 0.7,
-                    "with a bogus x feature (thesis Table 6.2), start x in [-2, 2]",
-                    ("x_bogus noise standard deviation 0.01 m (this project's choice)",)))
+_add(
+    _cartpole_spec(
+        "iclpipe/CartPoleMR-v0",
+        "mr",
+        50.0,
+        None,
+        "(MR, move right)",
+        ("beta 50 as in the thesis code; its Table 4.1 says 20",),
+    )
+)
+_add(
+    _cartpole_spec(
+        "iclpipe/CartPoleMid-v0",
+        "mid",
+        30.0,
+        None,
+        "(Mid), start x in [-2.4,-1.15] or [1.15,2.4]",
+        ("beta 30 as in the thesis code; its Table 4.1 says 20",),
+    )
+)
+_add(
+    _cartpole_spec(
+        "iclpipe/CartPole-v0",
+        "ipcl",
+        20.0,
+        0.7,
+        "(IPCL chapter and feature selection), start x in [-2, 2]",
+    )
+)
+_add(
+    _cartpole_spec(
+        "iclpipe/CartPoleBogus-v0",
+        "bogus",
+        20.0,
+        0.7,
+        "with a bogus x feature (thesis Table 6.2), start x in [-2, 2]",
+        ("x_bogus noise standard deviation 0.01 m (this project's choice)",),
+    )
+)
 _add(_mujoco_spec("iclpipe/AntConstrained-v0", "ant", "icl"))
 _add(_mujoco_spec("iclpipe/HalfCheetahConstrained-v0", "halfcheetah", "icl"))
 _add(_mujoco_spec("iclpipe/AntConstrainedIPCL-v0", "ant", "ipcl"))
@@ -504,9 +577,7 @@ def make_batched(
         raise IclpipeError(f"num_envs must be >= 1, got {num_envs}", "pass a positive count")
     merged = {**dict(spec.make_kwargs), **kwargs}
     if spec.family in _BATCHED:
-        return _BATCHED[spec.family](
-            num_envs, seed=seed, autoreset_mode=autoreset_mode, **merged
-        )
+        return _BATCHED[spec.family](num_envs, seed=seed, autoreset_mode=autoreset_mode, **merged)
     scalar = _SCALAR[spec.family]
     venv = sync_vector(partial(scalar, **merged), num_envs, autoreset_mode)
     return DefaultSeed(venv, seed)

@@ -37,7 +37,10 @@ _KIND_ENVS = {"highd": "iclpipe/HighDCarFollowing-v0", "exid": "iclpipe/ExiDLane
 
 
 def open_store(
-    path: str | Path, kind: str, features: Sequence[str], episode_columns: Sequence[str],
+    path: str | Path,
+    kind: str,
+    features: Sequence[str],
+    episode_columns: Sequence[str],
     env_id: str,
 ) -> Store:
     """The store at `path`, checked to be a `kind` store ("highd"/"exid") with these columns."""
@@ -215,7 +218,9 @@ class BatchedReplayEnv(VectorEnv[np.ndarray, np.ndarray, np.ndarray]):
     metadata: dict[str, Any] = {"autoreset_mode": AutoresetMode.NEXT_STEP}  # noqa: RUF012
 
     def __init__(
-        self, core: ReplayCore, autoreset_mode: AutoresetMode | str = AutoresetMode.NEXT_STEP,
+        self,
+        core: ReplayCore,
+        autoreset_mode: AutoresetMode | str = AutoresetMode.NEXT_STEP,
         seed: int | None = None,
     ) -> None:
         n = core.n
@@ -244,8 +249,9 @@ class BatchedReplayEnv(VectorEnv[np.ndarray, np.ndarray, np.ndarray]):
     def _reset_lanes(self, lanes: np.ndarray, episodes: Sequence[int] | None = None) -> None:
         idx = np.flatnonzero(lanes)
         if episodes is not None:
-            egos = np.array([self.core.ego_index(int(episodes[int(i)])) for i in idx],
-                            dtype=np.int64)
+            egos = np.array(
+                [self.core.ego_index(int(episodes[int(i)])) for i in idx], dtype=np.int64
+            )
         else:
             egos = np.array([_draw(self.core, self._rngs[i]) for i in idx], dtype=np.int64)
         self.core.start(idx, egos)

@@ -48,7 +48,9 @@ class EpisodeVectorEnv(gym.vector.VectorEnv):
         self._done = np.zeros(num_envs, dtype=bool)
         self._last_obs: list[Any] = [None] * num_envs
 
-    def reset(self, *, seed: Any = None, options: dict[str, Any] | None = None) -> tuple[np.ndarray, dict[str, Any]]:
+    def reset(
+        self, *, seed: Any = None, options: dict[str, Any] | None = None
+    ) -> tuple[np.ndarray, dict[str, Any]]:
         seeds = lane_seeds(seed, self.num_envs)
         infos: list[dict[str, Any]] = []
         for i, env in enumerate(self.envs):
@@ -58,7 +60,9 @@ class EpisodeVectorEnv(gym.vector.VectorEnv):
         self._done[:] = False
         return np.stack(self._last_obs), _merge_infos(infos)
 
-    def step(self, actions: Any) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, dict[str, Any]]:
+    def step(
+        self, actions: Any
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, dict[str, Any]]:
         n = self.num_envs
         rewards = np.zeros(n)
         terminated = np.zeros(n, dtype=bool)

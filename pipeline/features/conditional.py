@@ -35,7 +35,9 @@ class Column:
 
     def __post_init__(self) -> None:
         if self.null is not None and self.null.shape != self.values.shape:
-            raise ValueError(f"null mask {self.null.shape} does not match values {self.values.shape}")
+            raise ValueError(
+                f"null mask {self.null.shape} does not match values {self.values.shape}"
+            )
 
     def __len__(self) -> int:
         return int(self.values.shape[0])
@@ -69,7 +71,9 @@ def rows(table: Table) -> int:
     return lengths.pop() if lengths else 0
 
 
-def _groups(expert: Column, nominal: Column, discrete: bool) -> tuple[NDArray[np.int64], NDArray[np.int64], int]:
+def _groups(
+    expert: Column, nominal: Column, discrete: bool
+) -> tuple[NDArray[np.int64], NDArray[np.int64], int]:
     """Group codes of one selected feature for expert and nominal rows, and how many groups."""
     n_e = len(expert)
     values = np.concatenate((expert.values, nominal.values))
@@ -217,7 +221,9 @@ def rank_with_resampling(
             expert, current, remaining, selected, discrete, workers=workers
         )
         # Smallest p-value, then largest statistic, then listed first.
-        ordered = sorted(remaining, key=lambda f: (scores[f].p_value, -scores[f].statistic, remaining.index(f)))
+        ordered = sorted(
+            remaining, key=lambda f: (scores[f].p_value, -scores[f].statistic, remaining.index(f))
+        )
         round_no = len(selected) + 1
         insignificant = stop_above is not None and scores[ordered[0]].p_value > stop_above
         for name in ordered if insignificant else ordered[:1]:

@@ -104,8 +104,14 @@ def env_store(params: FeatureSelectionParams) -> str:
     return str(source)
 
 
-def _train_round(params: FeatureSelectionParams, spec: EnvSpec, selected: tuple[str, ...],
-                 round_seed: int, steps: pl.DataFrame, **extra: Any) -> IclResult:
+def _train_round(
+    params: FeatureSelectionParams,
+    spec: EnvSpec,
+    selected: tuple[str, ...],
+    round_seed: int,
+    steps: pl.DataFrame,
+    **extra: Any,
+) -> IclResult:
     """ICL of one round: the selected features as inputs, the round's effort and seed."""
     from iclpipe.constraints.icl import IclParams, learn_icl
 
@@ -124,8 +130,9 @@ def _train_round(params: FeatureSelectionParams, spec: EnvSpec, selected: tuple[
     )
 
 
-def _driving_round(params: FeatureSelectionParams, spec: EnvSpec, selected: tuple[str, ...],
-                   round_seed: int) -> pl.DataFrame:
+def _driving_round(
+    params: FeatureSelectionParams, spec: EnvSpec, selected: tuple[str, ...], round_seed: int
+) -> pl.DataFrame:
     import torch
 
     from iclpipe.constraints.driving import filled_steps
@@ -134,14 +141,17 @@ def _driving_round(params: FeatureSelectionParams, spec: EnvSpec, selected: tupl
 
     source = env_store(params)
     steps = filled_steps(spec, Store(params.expert), selected)
-    result = _train_round(params, spec, selected, round_seed, steps, env_kwargs=(("store", source),))
+    result = _train_round(
+        params, spec, selected, round_seed, steps, env_kwargs=(("store", source),)
+    )
     nominal = Store(params.nominal).info
     egos = rollout_egos(spec, nominal, source, params.icl_episodes or nominal.episodes, round_seed)
     if params.icl_episodes:
         egos = egos[: params.icl_episodes]
     sample = result.policy.act_fn(torch.Generator().manual_seed(round_seed), clip=True)
-    frame = policy_rollouts(spec, source, egos,
-                            lambda obs, t: sample(obs, np.full(len(obs), t)), round_seed)
+    frame = policy_rollouts(
+        spec, source, egos, lambda obs, t: sample(obs, np.full(len(obs), t)), round_seed
+    )
     return frame.select(["episode", "step", *spec.feature_names])
 
 
@@ -169,13 +179,18 @@ def icl_nominal_rollouts(params: FeatureSelectionParams, selected: tuple[str, ..
         return _driving_round(params, spec, selected, round_seed)
     expert = Store(params.expert)
     steps = expert.steps(columns=["episode", "step", *selected])
-    result = _train_round(params, spec, selected, round_seed, steps, **_forward_like(Store(params.nominal)))
+    result = _train_round(
+        params, spec, selected, round_seed, steps, **_forward_like(Store(params.nominal))
+    )
     count = params.icl_episodes or Store(params.nominal).info.episodes
     venv = make_batched(spec.id, count, seed=round_seed, autoreset_mode="Disabled")
     try:
         batch = collect_episodes(
-            venv, result.policy.act_fn(torch.Generator().manual_seed(round_seed)), count,
-            spec.horizon, seed=round_seed,
+            venv,
+            result.policy.act_fn(torch.Generator().manual_seed(round_seed)),
+            count,
+            spec.horizon,
+            seed=round_seed,
         )
     finally:
         venv.close()

@@ -147,7 +147,9 @@ def entropy_rows(codes: NDArray[np.int64], cards: NDArray[np.int64]) -> NDArray[
     return np.asarray(np.log(n) - sums / n)
 
 
-def _combine(a: NDArray[np.int64], card_a: NDArray[np.int64], b: NDArray[np.int64], card_b: int) -> tuple[NDArray[np.int64], NDArray[np.int64]]:
+def _combine(
+    a: NDArray[np.int64], card_a: NDArray[np.int64], b: NDArray[np.int64], card_b: int
+) -> tuple[NDArray[np.int64], NDArray[np.int64]]:
     """Joint symbol codes of each row of `a` with the one variable `b`."""
     return a * card_b + b, card_a * card_b
 
@@ -176,7 +178,9 @@ class MiTerms:
 
     def pairwise(self, candidates: NDArray[np.int64], j: int) -> _Pairwise:
         d = self.data
-        fj, fj_cards = _combine(d.codes[candidates], d.cards[candidates], d.codes[j], int(d.cards[j]))
+        fj, fj_cards = _combine(
+            d.codes[candidates], d.cards[candidates], d.codes[j], int(d.cards[j])
+        )
         fjy, fjy_cards = _combine(fj, fj_cards, d.y, self.n_y)
         return _Pairwise(entropy_rows(fj, fj_cards), entropy_rows(fjy, fjy_cards))
 

@@ -53,7 +53,9 @@ def _stirlerr_table(top: int) -> NDArray[np.float64]:
     out = np.zeros(top + 1)
     small = min(top, 35)
     ts = t[1 : small + 1]
-    out[1 : small + 1] = scipy.special.gammaln(ts + 1.0) - (ts + 0.5) * np.log(ts) + ts - _LOG_SQRT_2PI
+    out[1 : small + 1] = (
+        scipy.special.gammaln(ts + 1.0) - (ts + 0.5) * np.log(ts) + ts - _LOG_SQRT_2PI
+    )
     if top > 35:
         # Asymptotic series; at t > 35 the first omitted term is below 1e-17.
         tb = t[36:]
@@ -62,8 +64,13 @@ def _stirlerr_table(top: int) -> NDArray[np.float64]:
     return out
 
 
-def _log_terms(j: NDArray[np.float64], nd: NDArray[np.float64], n: NDArray[np.float64],
-               s_n: NDArray[np.float64], table: NDArray[np.float64]) -> NDArray[np.float64]:
+def _log_terms(
+    j: NDArray[np.float64],
+    nd: NDArray[np.float64],
+    n: NDArray[np.float64],
+    s_n: NDArray[np.float64],
+    table: NDArray[np.float64],
+) -> NDArray[np.float64]:
     """log of the Birnbaum-Tingey term j >= 1: log(d/b) + log Binomial(n, b){j}, b = d + j/n.
 
     Loader's form: log C(n,j) b^j a^(n-j) = stirlerr(n) - stirlerr(j) - stirlerr(n-j)
@@ -171,7 +178,9 @@ def _durbin_matrix(m: int, h: float) -> NDArray[np.float64]:
     col = (1.0 - h ** np.arange(1, m + 1)) * np.exp(-scipy.special.gammaln(np.arange(2, m + 2.0)))
     big[:, 0] = col
     big[m - 1, :] = col[::-1]
-    big[m - 1, 0] = (1.0 - 2.0 * h**m + max(0.0, 2.0 * h - 1.0) ** m) * math.exp(-math.lgamma(m + 1.0))
+    big[m - 1, 0] = (1.0 - 2.0 * h**m + max(0.0, 2.0 * h - 1.0) ** m) * math.exp(
+        -math.lgamma(m + 1.0)
+    )
     return big
 
 
@@ -210,7 +219,9 @@ def _dmtw_loop(d: NDArray[np.float64], n: NDArray[np.int64]) -> NDArray[np.float
         rem = nv
         while rem > 0:
             if rem & 1:
-                power, p_exp = (base, b_exp) if power is None else _scaled(power @ base, p_exp + b_exp)
+                power, p_exp = (
+                    (base, b_exp) if power is None else _scaled(power @ base, p_exp + b_exp)
+                )
             rem >>= 1
             if rem:
                 base, b_exp = _scaled(base @ base, 2 * b_exp)
@@ -240,9 +251,11 @@ def _pelz_good_cdf(d: NDArray[np.float64], n: NDArray[np.int64]) -> NDArray[np.f
     w = np.where(use, np.exp(-m2 * _PI2 / (8.0 * z2[:, None])), 0.0)
     s0 = w.sum(axis=1)
     c1 = -z2[:, None] + _PI2 / 4.0 * m2
-    c2 = (6 * z6 + 2 * z4)[:, None] + ((2 * z4 - 5 * z2) * _PI2 / 4)[:, None] * m2 + (
-        math.pi**4 * (1 - 2 * z2) / 16
-    )[:, None] * m2**2
+    c2 = (
+        (6 * z6 + 2 * z4)[:, None]
+        + ((2 * z4 - 5 * z2) * _PI2 / 4)[:, None] * m2
+        + (math.pi**4 * (1 - 2 * z2) / 16)[:, None] * m2**2
+    )
     c3 = (
         (-30 * z6 - 90 * z**8)[:, None]
         + (_PI2 * (135 * z4 - 96 * z6) / 4)[:, None] * m2
@@ -287,7 +300,9 @@ def kstwo_sf(d: ArrayLike, n: ArrayLike) -> NDArray[np.float64]:
     t = nf * dv
     i = take(t <= 1.0)
     if i.size:
-        log_cdf = scipy.special.gammaln(nf[i] + 1) - nf[i] * np.log(nf[i]) + nf[i] * np.log(2 * t[i] - 1)
+        log_cdf = (
+            scipy.special.gammaln(nf[i] + 1) - nf[i] * np.log(nf[i]) + nf[i] * np.log(2 * t[i] - 1)
+        )
         sf[i] = 1.0 - np.exp(log_cdf)
     i = take(t >= nf - 1)
     sf[i] = 2.0 * (1.0 - dv[i]) ** nf[i]

@@ -148,7 +148,9 @@ def _packed_keys(x: NDArray[np.float64], y: NDArray[np.float64]) -> NDArray[np.u
     return keys
 
 
-def _float_diff(c_x: NDArray[np.int64], c_y: NDArray[np.int64], n_x: int, n_y: int) -> NDArray[np.float64]:
+def _float_diff(
+    c_x: NDArray[np.int64], c_y: NDArray[np.int64], n_x: int, n_y: int
+) -> NDArray[np.float64]:
     return np.asarray(c_x / n_x - c_y / n_y)  # scipy's cdf1 - cdf2, the same float operations
 
 
@@ -243,7 +245,9 @@ def _group_end_keys(keys: NDArray[np.uint64]) -> NDArray[np.bool_]:
     return end
 
 
-def _value_buckets(x: NDArray[np.float64], y: NDArray[np.float64]) -> tuple[NDArray[np.int64], NDArray[np.int64], int] | None:
+def _value_buckets(
+    x: NDArray[np.float64], y: NDArray[np.float64]
+) -> tuple[NDArray[np.int64], NDArray[np.int64], int] | None:
     """Equal-width buckets over the value range (cheap; good unless the data are skewed)."""
     lo = min(float(x.min()), float(y.min()))
     span = max(float(x.max()), float(y.max())) - lo
@@ -331,7 +335,9 @@ def _exact(n_x: int, n_y: int, walk: _Walk) -> tuple[float, float, bool]:
     return out
 
 
-def _asymptotic_p(n_x: NDArray[np.int64], n_y: NDArray[np.int64], d: NDArray[np.float64]) -> NDArray[np.float64]:
+def _asymptotic_p(
+    n_x: NDArray[np.int64], n_y: NDArray[np.int64], d: NDArray[np.float64]
+) -> NDArray[np.float64]:
     """scipy's 'asymp' two-sided p-values, Smirnov's limit with n = round(n_x n_y / (n_x + n_y)),
     for all pairs in one vectorized pass (scipy's kstwo.sf costs up to 0.4 s per value)."""
     m = np.maximum(n_x, n_y).astype(np.float64)
@@ -362,7 +368,9 @@ def ks_2samp_many(
         walks = [_walk_of(x, y) for x, y in pairs]
     sizes = np.array([(x.size, y.size) for x, y in pairs], dtype=np.int64).reshape(-1, 2)
     asymp = np.flatnonzero(sizes.max(axis=1, initial=0) > MAX_EXACT_N)
-    p_asymp = _asymptotic_p(sizes[asymp, 0], sizes[asymp, 1], np.array([walks[k].statistic for k in asymp]))
+    p_asymp = _asymptotic_p(
+        sizes[asymp, 0], sizes[asymp, 1], np.array([walks[k].statistic for k in asymp])
+    )
     out: list[KsResult | None] = [None] * len(pairs)
     for a, p_a in zip(asymp, p_asymp, strict=True):
         out[a] = KsResult(walks[a].statistic, float(p_a), int(sizes[a, 0]), int(sizes[a, 1]), False)
@@ -377,7 +385,9 @@ def ks_2samp_columns(x: NDArray[Any], y: NDArray[Any], *, workers: int = 1) -> l
     """KS2ST of every column of x (n_x, F) against the same column of y (n_y, F)."""
     x2, y2 = np.asarray(x), np.asarray(y)
     if x2.ndim != 2 or y2.ndim != 2 or x2.shape[1] != y2.shape[1]:
-        raise ValueError(f"need two 2-D arrays with the same number of columns, got {x2.shape} and {y2.shape}")
+        raise ValueError(
+            f"need two 2-D arrays with the same number of columns, got {x2.shape} and {y2.shape}"
+        )
     return ks_2samp_many(list(x2.T), list(y2.T), workers=workers)
 
 

@@ -29,7 +29,7 @@ from iclpipe.features.information import METHODS as MI_METHODS
 from iclpipe.features.information import SymbolData, discretize, rank_mi
 from iclpipe.features.ks import default_workers, ks_2samp_many, rejection_threshold
 from iclpipe.store import Store
-from iclpipe.store.atomic import atomic_dir
+from iclpipe.store.atomic import atomic_dir, check_target, input_paths
 
 METHODS: tuple[str, ...] = ("ks2st", *MI_METHODS)
 DEPENDENCE_NOTE = (
@@ -374,12 +374,15 @@ def select_features(params: FeatureSelectionParams, out: Path | None = None, *, 
     "feature", "score", "statistic", "p_value"}], "selected", "details"}; ranking.json holds
     the same object.
     """
+    if out is not None:
+        # Refused before the ranking runs (an ICL round can take hours).
+        check_target(out, replace=force, kind="ranking", inputs=input_paths(params))
     result, expert, nominal = rank_features(params, sampler=sampler)
     if out is not None:
         from iclpipe.report.ecdf import plot_ecdfs
 
         top = [e["feature"] for e in result["ranking"][:TOP_FIGURE]]
-        with atomic_dir(out, replace=force) as tmp:
+        with atomic_dir(out, replace=force, kind="ranking", inputs=input_paths(params)) as tmp:
             (tmp / "ranking.json").write_text(json.dumps(result, indent=2) + "\n", encoding="utf-8")
             plot_ecdfs(tmp / "ecdf.png", expert, nominal, top, title=f"{params.method}: expert vs nominal")
     return result

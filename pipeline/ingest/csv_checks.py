@@ -161,6 +161,64 @@ def _field_count_error(
     return None
 
 
+def _utf8_error(path: Path, data: bytes | None = None, row0: int = 0) -> IclpipeError | None:
+    """The first byte that is not UTF-8 text, by line and column, in the file or in `data`.
+
+    `data` is a chunk of whole lines whose first line is data row `row0`; a multi-byte
+    character never spans two chunks, since chunks end at line ends.
+    """
+    if data is None:
+        with open(path, "rb") as f:
+            data = f.read()
+        first_line = 1
+    else:
+        first_line = line_of(row0)
+    try:
+        data.decode("utf-8")
+        return None
+    except UnicodeDecodeError as e:
+        pos = e.start
+    start = data.rfind(b"\n", 0, pos) + 1
+    line = first_line + data.count(b"\n", 0, pos)
+    column = data.count(b",", start, pos) + 1
+    return _fail(
+        path,
+        f"line {line}, column {column}: byte 0x{data[pos]:02x} is not UTF-8 text",
+        "the file is damaged or in another encoding; copy it again, or save it as UTF-8",
+    )
+
+
+def _short_line(
+    path: Path, cols: Sequence[Column], row: int, data: bytes | None, row0: int
+) -> IclpipeError | None:
+    """An error for data row `row` (of `data`, else of the file) when it has too few fields.
+
+    polars reads the missing fields of a short line as empty cells; this names the line end.
+    """
+    line_no = line_of(row0 + row)
+    raw: bytes | None = None
+    if data is not None:
+        lines = data.split(b"\n")
+        raw = lines[row] if row < len(lines) else None
+    else:
+        with open(path, "rb") as f:
+            for i, text in enumerate(f, start=1):
+                if i == line_no:
+                    raw = text
+                    break
+    if raw is None:
+        return None
+    fields = raw.rstrip(b"\r\n").count(b",") + 1
+    if fields >= len(cols):
+        return None
+    return _fail(
+        path,
+        f"line {line_no}, column {fields + 1} ({cols[fields].name}): the line ends after "
+        f"{fields} of {len(cols)} fields",
+        "every line needs one value per header column; the file is damaged or was edited",
+    )
+
+
 def _diagnose(
     path: Path, cols: Sequence[Column], polars_error: str, data: bytes | None = None, row0: int = 0
 ) -> IclpipeError:
@@ -168,6 +226,9 @@ def _diagnose(
 
     Reads the file, or only `data` (whole lines starting at data row `row0`) when given.
     """
+    found_utf8 = _utf8_error(path, data, row0)
+    if found_utf8 is not None:
+        return found_utf8
     try:
         if data is None:
             raw = pl.read_csv(path, infer_schema=False, has_header=True, glob=False)
@@ -215,9 +276,10 @@ def _require_file(path: str | Path) -> Path:
 
 
 def _value_error(
-    df: pl.DataFrame, cols: Sequence[Column], path: Path, row0: int = 0
+    df: pl.DataFrame, cols: Sequence[Column], path: Path, row0: int = 0, data: bytes | None = None
 ) -> IclpipeError | None:
-    """The first empty cell (by line), else the first non-finite float (by column), if any.
+    """The first empty cell or short line (by line), else the first non-finite float (by
+    column), if any.
 
     Null counts are kept with the columns, and a float column is finite when its sum is (NaN
     and inf propagate through a sum; the sum is one pass over the parsed chunks, where numpy
@@ -233,6 +295,9 @@ def _value_error(
                 first = (row, k, c.name)
     if first is not None:
         row, k, name = first
+        short = _short_line(path, cols, row, data, row0)
+        if short is not None:
+            return short
         return _fail(
             path,
             f"line {line_of(row0 + row)}, column {k + 1} ({name}): the cell is empty",
@@ -365,7 +430,7 @@ class CsvChunks:
             raise _diagnose(
                 self.path, self.cols, str(e).split("\n", 1)[0], data, self.row0
             ) from None
-        err = _value_error(df, self.cols, self.path, self.row0)
+        err = _value_error(df, self.cols, self.path, self.row0, data)
         if err is not None:
             raise err
         # Rows map to lines one to one (messages, re-reading) unless a quoted field holds a line

@@ -38,8 +38,24 @@ from iclpipe.ingest.synthetic_exid import (
 )
 from iclpipe.provenance import file_records
 from iclpipe.store import EpisodeColumn, Feature, StoreInfo, write_store
+from iclpipe.store.atomic import check_target, input_paths
 
-_INT_TRACK_COLS = ["recordingId", "trackId", "frame", "trackLifetime", "laneChange", "leadId", "rearId", "leftLeadId", "leftRearId", "rightLeadId", "rightRearId", "odrRoadId", "odrSectionNo", "odrLaneId"]
+_INT_TRACK_COLS = [
+    "recordingId",
+    "trackId",
+    "frame",
+    "trackLifetime",
+    "laneChange",
+    "leadId",
+    "rearId",
+    "leftLeadId",
+    "leftRearId",
+    "rightLeadId",
+    "rightRearId",
+    "odrRoadId",
+    "odrSectionNo",
+    "odrLaneId",
+]
 _kinds: dict[str, Any] = dict.fromkeys(_INT_TRACK_COLS, "int")
 _kinds.update(dict.fromkeys(MULTI_COLUMNS, "str"))
 TRACKS = [
@@ -48,13 +64,25 @@ TRACKS = [
 ]
 TRACKS_META = columns(
     ",".join(TRACKS_META_COLUMNS),
-    {"recordingId": "int", "trackId": "int", "initialFrame": "int", "finalFrame": "int",
-     "numFrames": "int", "class": "str"},
+    {
+        "recordingId": "int",
+        "trackId": "int",
+        "initialFrame": "int",
+        "finalFrame": "int",
+        "numFrames": "int",
+        "class": "str",
+    },
 )
 RECORDING_META = columns(
     ",".join(RECORDING_META_COLUMNS),
-    {"recordingId": "int", "locationId": "int", "weekday": "str", "numTracks": "int",
-     "numVehicles": "int", "numVRUs": "int"},
+    {
+        "recordingId": "int",
+        "locationId": "int",
+        "weekday": "str",
+        "numTracks": "int",
+        "numVehicles": "int",
+        "numVRUs": "int",
+    },
 )
 
 
@@ -85,22 +113,78 @@ def _f(name: str, role: str, dtype: str, unit: str, desc: str, nullable: bool = 
 
 
 FEATURES = [
-    _f("target_lane_distance", "state", "float64", "m", "signed lateral distance to the target-lane centreline, positive when left of it"),
-    _f("lateral_velocity", "state", "float64", "m/s", "velocity across the target lane, positive to the left"),
+    _f(
+        "target_lane_distance",
+        "state",
+        "float64",
+        "m",
+        "signed lateral distance to the target-lane centreline, positive when left of it",
+    ),
+    _f(
+        "lateral_velocity",
+        "state",
+        "float64",
+        "m/s",
+        "velocity across the target lane, positive to the left",
+    ),
     _f("speed", "state", "float64", "m/s", "speed, hypot(xVelocity, yVelocity)"),
-    _f("acceleration", "state", "float64", "m/s^2", "longitudinal acceleration in the vehicle frame (lonAcceleration)"),
-    _f("lead_gap", "state", "float64", "m", "bumper gap to the lead vehicle in the target lane, along the lane; null when none", True),
+    _f(
+        "acceleration",
+        "state",
+        "float64",
+        "m/s^2",
+        "longitudinal acceleration in the vehicle frame (lonAcceleration)",
+    ),
+    _f(
+        "lead_gap",
+        "state",
+        "float64",
+        "m",
+        "bumper gap to the lead vehicle in the target lane, along the lane; null when none",
+        True,
+    ),
     _f("has_lead", "state", "bool", "", "a lead vehicle exists in the target lane"),
-    _f("rear_gap", "state", "float64", "m", "bumper gap to the rear vehicle in the target lane, along the lane; null when none", True),
+    _f(
+        "rear_gap",
+        "state",
+        "float64",
+        "m",
+        "bumper gap to the rear vehicle in the target lane, along the lane; null when none",
+        True,
+    ),
     _f("has_rear", "state", "bool", "", "a rear vehicle exists in the target lane"),
-    _f("lateral_overlap", "state", "bool", "", "a vehicle in the target lane is alongside (left/rightAlongsideId on the target side, before the change)"),
-    _f("x", "state", "float64", "m", "bounding-box centre (xCenter), recording frame (UTM minus origin)"),
+    _f(
+        "lateral_overlap",
+        "state",
+        "bool",
+        "",
+        "a vehicle in the target lane is alongside (left/rightAlongsideId on the target side, before the change)",
+    ),
+    _f(
+        "x",
+        "state",
+        "float64",
+        "m",
+        "bounding-box centre (xCenter), recording frame (UTM minus origin)",
+    ),
     _f("y", "state", "float64", "m", "bounding-box centre (yCenter), recording frame, y up"),
     _f("heading", "state", "float64", "rad", "heading (exiD degrees converted to radians)"),
     _f("action_lateral_velocity", "action", "float64", "m/s", "next frame's lateral_velocity"),
-    _f("action_acceleration", "action", "float64", "m/s^2", "next frame's longitudinal acceleration"),
+    _f(
+        "action_acceleration",
+        "action",
+        "float64",
+        "m/s^2",
+        "next frame's longitudinal acceleration",
+    ),
     _f("lanelet_id", "context", "int64", "", "laneletId slot 0 (the lanelet the vehicle is on)"),
-    _f("lat_lane_center_offset", "context", "float64", "m", "latLaneCenterOffset slot 0 (offset from the own lanelet's centreline)"),
+    _f(
+        "lat_lane_center_offset",
+        "context",
+        "float64",
+        "m",
+        "latLaneCenterOffset slot 0 (offset from the own lanelet's centreline)",
+    ),
     _f("lane_width", "context", "float64", "m", "laneWidth slot 0"),
     _f("frame", "context", "int64", "", "exiD frame number (0-based, 25 Hz)"),
 ]
@@ -119,7 +203,10 @@ def maps_folder(params: ExiDIngestParams) -> Path:
     if params.maps_dir is not None:
         folder = Path(params.maps_dir)
         if not folder.is_dir():
-            raise IclpipeError(f"{folder}: no such maps folder", "pass --maps with the folder of <locationId>_*.osm files")
+            raise IclpipeError(
+                f"{folder}: no such maps folder",
+                "pass --maps with the folder of <locationId>_*.osm files",
+            )
         return folder
     data = Path(params.data_dir)
     for folder in (data / "maps" / "lanelet2", data.parent / "maps" / "lanelet2"):
@@ -159,8 +246,14 @@ def _floats(df: pl.DataFrame, name: str, path: Path) -> np.ndarray:
 
 
 def _bumper_gap(
-    rows: np.ndarray, ahead: bool, pts: np.ndarray, u: np.ndarray, x: np.ndarray, y: np.ndarray,
-    length_row: np.ndarray, own_len: float,
+    rows: np.ndarray,
+    ahead: bool,
+    pts: np.ndarray,
+    u: np.ndarray,
+    x: np.ndarray,
+    y: np.ndarray,
+    length_row: np.ndarray,
+    own_len: float,
 ) -> np.ndarray:
     """Bumper gap along the lane direction `u` to the vehicles at `rows` (NaN where -1)."""
     j = np.maximum(rows, 0)
@@ -173,16 +266,25 @@ def convert_recording(files: RecordingFiles, params: ExiDIngestParams, maps: Pat
     files.require()
     rm = read_csv_strict(files.recording_meta, RECORDING_META)
     if rm.height != 1:
-        raise IclpipeError(f"{files.recording_meta}: holds {rm.height} data rows where one is expected", "a recordingMeta file has a header and one row")
+        raise IclpipeError(
+            f"{files.recording_meta}: holds {rm.height} data rows where one is expected",
+            "a recordingMeta file has a header and one row",
+        )
     rec = rm.row(0, named=True)
     fps = float(rec["frameRate"])
     if fps <= 0:
-        raise error_at(files.recording_meta, 0, 3, "frameRate", f"{fps} is not positive", "fix the cell")
+        raise error_at(
+            files.recording_meta, 0, 3, "frameRate", f"{fps} is not positive", "fix the cell"
+        )
     meta = read_csv_strict(files.tracks_meta, TRACKS_META)
     tracks = read_csv_strict(files.tracks, TRACKS)
     tracks = check_tracks(tracks, meta, files.tracks, files.tracks_meta, "trackId", "frame")
     mp = map_file(maps, int(rec["locationId"]))
-    lmap = _load_map(str(mp), (float(rec["xUtmOrigin"]), float(rec["yUtmOrigin"])), utm_zone(float(rec["lonLocation"])))
+    lmap = _load_map(
+        str(mp),
+        (float(rec["xUtmOrigin"]), float(rec["yUtmOrigin"])),
+        utm_zone(float(rec["lonLocation"])),
+    )
 
     tid = tracks["trackId"].to_numpy()
     frame = tracks["frame"].to_numpy()
@@ -194,7 +296,10 @@ def convert_recording(files: RecordingFiles, params: ExiDIngestParams, maps: Pat
     heading = np.radians(tracks["heading"].to_numpy())
     offset0 = _floats(tracks, "latLaneCenterOffset", files.tracks)
     width0 = _floats(tracks, "laneWidth", files.tracks)
-    ids = {n: tracks[n].to_numpy() for n in ("leadId", "rearId", "leftLeadId", "leftRearId", "rightLeadId", "rightRearId")}
+    ids = {
+        n: tracks[n].to_numpy()
+        for n in ("leadId", "rearId", "leftLeadId", "leftRearId", "rightLeadId", "rightRearId")
+    }
     along = {n: _ints(tracks, n, files.tracks) for n in ("leftAlongsideId", "rightAlongsideId")}
     # Row of (track, frame): tracks are grouped and consecutive (checked), so it is arithmetic.
     m_ids = meta["trackId"].to_numpy()
@@ -205,7 +310,9 @@ def convert_recording(files: RecordingFiles, params: ExiDIngestParams, maps: Pat
     first_of = dict(zip(m_ids.tolist(), m_first.tolist(), strict=True))
     n_of = dict(zip(m_ids.tolist(), m_n.tolist(), strict=True))
     length_of = dict(zip(m_ids.tolist(), meta["length"].to_list(), strict=True))
-    length_row = np.array([length_of[int(t)] for t in tid[starts]]).repeat(np.diff(np.append(starts, tid.size)))
+    length_row = np.array([length_of[int(t)] for t in tid[starts]]).repeat(
+        np.diff(np.append(starts, tid.size))
+    )
     cls_of = dict(zip(m_ids.tolist(), meta["class"].str.to_lowercase().to_list(), strict=True))
     keep_cls = None if params.classes is None else {c.lower() for c in params.classes}
 
@@ -218,7 +325,10 @@ def convert_recording(files: RecordingFiles, params: ExiDIngestParams, maps: Pat
             if o not in start_of or not first_of[o] <= f < first_of[o] + n_of[o]:
                 r = int(at[k])
                 raise error_at(
-                    files.tracks, r, TRACKS_COLUMNS.index(name) + 1, name,
+                    files.tracks,
+                    r,
+                    TRACKS_COLUMNS.index(name) + 1,
+                    name,
                     f"track {o} is not in the recording at frame {f}",
                     "neighbour ids must name tracks present in the same frame",
                 )
@@ -305,10 +415,15 @@ def convert_recording(files: RecordingFiles, params: ExiDIngestParams, maps: Pat
         )
         episodes.append(
             {
-                "episode": e, "source": f"exid/{files.recording}/track/{track}",
-                "recording_id": files.recording, "track_id": track, "class": cls_of[track],
-                "direction": "left" if side > 0 else "right", "start_lanelet": a_ll,
-                "target_lanelet": b_ll, "change_step": c,
+                "episode": e,
+                "source": f"exid/{files.recording}/track/{track}",
+                "recording_id": files.recording,
+                "track_id": track,
+                "class": cls_of[track],
+                "direction": "left" if side > 0 else "right",
+                "start_lanelet": a_ll,
+                "target_lanelet": b_ll,
+                "change_step": c,
             }
         )
     order = ["episode", "step", "t", *[f.name for f in FEATURES], "terminated", "truncated"]
@@ -325,15 +440,32 @@ def ingest_exid(params: ExiDIngestParams, out: Path, *, force: bool = False) -> 
     """Write the store at `out` from the exiD recordings in `params.data_dir`."""
     files = discover(Path(params.data_dir), params.recordings, "exiD")
     maps = maps_folder(params)
+    # Refused before any recording is read (the maps found are an input too).
+    check_target(out, replace=force, kind="store", inputs=[*input_paths(params), maps])
     inputs: list[dict[str, Any]] = []
     skipped: list[dict[str, Any]] = []
     # The writer keeps these list objects in its provenance and serialises them at the end.
-    provenance = {"source_kind": "exid", "inputs": inputs, "parameters": asdict(params), "skipped": skipped}
+    provenance = {
+        "source_kind": "exid",
+        "inputs": inputs,
+        "parameters": asdict(params),
+        "skipped": skipped,
+    }
     batches = ingest_recordings(
-        files, partial(convert_recording, params=params, maps=maps), params.jobs, params.skip_bad,
-        inputs, skipped,
+        files,
+        partial(convert_recording, params=params, maps=maps),
+        params.jobs,
+        params.skip_bad,
+        inputs,
+        skipped,
     )
     return write_store(
-        out, batches, features=FEATURES, provenance=provenance, has_reward=False, has_cost=False,
-        episode_columns=EPISODE_COLUMNS, force=force,
+        out,
+        batches,
+        features=FEATURES,
+        provenance=provenance,
+        has_reward=False,
+        has_cost=False,
+        episode_columns=EPISODE_COLUMNS,
+        force=force,
     )

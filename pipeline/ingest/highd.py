@@ -65,6 +65,7 @@ from iclpipe.ingest.synthetic_highd import (
 )
 from iclpipe.provenance import file_records
 from iclpipe.store import EpisodeColumn, Feature, StoreBatch, StoreInfo, write_store
+from iclpipe.store.atomic import check_target, input_paths
 
 _INT_TRACK_COLS = [
     "frame",
@@ -643,6 +644,9 @@ def ingest_highd(params: HighDIngestParams, out: Path, *, force: bool = False) -
     chunk); `--jobs N` converts whole recordings in N workers, and `--skip-bad` converts each
     recording whole before any of it is written, so a bad one can be left out.
     """
+    # Refused before any recording is read: an --out that would replace the recordings or
+    # something iclpipe did not write.
+    check_target(out, replace=force, kind="store", inputs=input_paths(params))
     files = discover(Path(params.data_dir), params.recordings, "highD")
     inputs: list[dict[str, Any]] = []
     skipped: list[dict[str, Any]] = []

@@ -72,7 +72,9 @@ def utm_forward(lat: np.ndarray, lon: np.ndarray, zone: int) -> tuple[np.ndarray
     return _E0 + _K0 * _AA * e, _K0 * _AA * n
 
 
-def utm_inverse(easting: np.ndarray, northing: np.ndarray, zone: int) -> tuple[np.ndarray, np.ndarray]:
+def utm_inverse(
+    easting: np.ndarray, northing: np.ndarray, zone: int
+) -> tuple[np.ndarray, np.ndarray]:
     """UTM easting/northing (m), northern hemisphere -> WGS84 degrees (lat, lon)."""
     xi = np.asarray(northing, dtype=float) / (_K0 * _AA)
     eta = (np.asarray(easting, dtype=float) - _E0) / (_K0 * _AA)
@@ -134,7 +136,9 @@ def _resample(line: np.ndarray, n: int) -> np.ndarray:
 
 
 def _bad(path: Path, what: str) -> IclpipeError:
-    return IclpipeError(f"{path}: {what}", "use the Lanelet2 .osm map shipped with the recordings (maps/lanelet2/)")
+    return IclpipeError(
+        f"{path}: {what}", "use the Lanelet2 .osm map shipped with the recordings (maps/lanelet2/)"
+    )
 
 
 def read_lanelet_map(path: str | Path, origin: tuple[float, float], zone: int) -> LaneletMap:
@@ -158,9 +162,13 @@ def _read(path: Path, origin: tuple[float, float], zone: int) -> LaneletMap:
             lats.append(float(nd.attrib["lat"]))
             lons.append(float(nd.attrib["lon"]))
         except (KeyError, ValueError):
-            raise _bad(path, f"node {nd.attrib.get('id', '?')} lacks a numeric id, lat or lon") from None
+            raise _bad(
+                path, f"node {nd.attrib.get('id', '?')} lacks a numeric id, lat or lon"
+            ) from None
     east, north = utm_forward(np.array(lats), np.array(lons), zone)
-    xy = {nid: (e - origin[0], n - origin[1]) for nid, e, n in zip(node_ids, east, north, strict=True)}
+    xy = {
+        nid: (e - origin[0], n - origin[1]) for nid, e, n in zip(node_ids, east, north, strict=True)
+    }
     ways: dict[int, list[int]] = {}
     for w in root.iter("way"):
         ways[int(w.attrib["id"])] = [int(r.attrib["ref"]) for r in w.iter("nd")]
@@ -170,13 +178,19 @@ def _read(path: Path, origin: tuple[float, float], zone: int) -> LaneletMap:
         if tags.get("type") != "lanelet":
             continue
         rid = int(rel.attrib["id"])
-        members = {m.attrib.get("role"): int(m.attrib["ref"]) for m in rel.iter("member") if m.attrib.get("type") == "way"}
+        members = {
+            m.attrib.get("role"): int(m.attrib["ref"])
+            for m in rel.iter("member")
+            if m.attrib.get("type") == "way"
+        }
         if "left" not in members or "right" not in members:
             raise _bad(path, f"lanelet {rid} lacks a left or right bound")
         lw, rw = members["left"], members["right"]
         for ref in (lw, rw):
             if ref not in ways or len(ways[ref]) < 2:
-                raise _bad(path, f"lanelet {rid} refers to way {ref}, which is missing or has < 2 nodes")
+                raise _bad(
+                    path, f"lanelet {rid} refers to way {ref}, which is missing or has < 2 nodes"
+                )
             missing = [n for n in ways[ref] if n not in xy]
             if missing:
                 raise _bad(path, f"way {ref} refers to missing node {missing[0]}")

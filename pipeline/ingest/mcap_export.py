@@ -26,10 +26,18 @@ import polars as pl
 
 from iclpipe.errors import IclpipeError
 from iclpipe.provenance import code_version, sha256_file
-from iclpipe.store.atomic import temp_sibling
+from iclpipe.store.atomic import (
+    check_inputs,
+    describe,
+    input_paths,
+    remove_path,
+    remove_stale,
+    temp_sibling,
+)
 from iclpipe.store.schema import POLARS_TYPES, STANDARD_EPISODE_COLUMNS, StoreInfo
 
 EXPORT_METADATA = "iclpipe.export"
+MCAP_MAGIC = b"\x89MCAP0\r\n"
 EXPORT_FORMAT = "iclpipe.mcap-export/1"
 STEP_SCHEMA_NAME = "iclpipe.Step"
 DEFAULT_TOPIC = "/iclpipe/steps"
@@ -139,6 +147,14 @@ def export_mapping(info: StoreInfo, topic: str) -> dict[str, Any]:
 
 
 def _episode_log_times(t: np.ndarray, start_ns: int, episode: int) -> tuple[np.ndarray, float]:
+    if not np.isfinite(t).all():
+        # The writer stores only finite t: NaN (or null, read as NaN) is damage, and would
+        # become a negative log time that the MCAP writer cannot pack.
+        raise IclpipeError(
+            f"episode {episode}: t holds NaN, infinity or null, which a store never holds",
+            "the store is damaged: run `iclpipe store validate --deep STORE` to find the file, "
+            "then re-create the store",
+        )
     t_min = float(t.min())
     span = (t - t_min) * 1e9
     if float(span.max()) + start_ns > _MAX_NS:
@@ -206,14 +222,24 @@ def export_mcap(params: McapExportParams, out: Path, *, force: bool = False) -> 
     from iclpipe.store import Store
 
     target = Path(out).absolute()
-    if target.is_dir():
+    if target.is_dir() and not target.is_symlink():
         raise IclpipeError(f"{target} is a folder", "give the path of the .mcap file to write")
-    if target.exists() and not force:
-        raise IclpipeError(
-            f"{target} already exists", "pass --force to replace it, or choose another output path"
-        )
+    check_inputs(target, input_paths(params))
+    if target.exists() or target.is_symlink():
+        if not force:
+            raise IclpipeError(
+                f"{target} already exists",
+                "pass --force to replace it, or choose another output path",
+            )
+        if target.is_symlink() or not is_export(target):
+            raise IclpipeError(
+                f"{target} holds {describe(target)}; --force replaces only an MCAP file "
+                "exported by iclpipe, so nothing was changed",
+                "move or delete it yourself if it may go, or choose another output path",
+            )
     store = Store(params.store)
     target.parent.mkdir(parents=True, exist_ok=True)
+    remove_stale(target)
     tmp = temp_sibling(target)
     try:
         with open(tmp, "wb") as f:
@@ -222,7 +248,7 @@ def export_mcap(params: McapExportParams, out: Path, *, force: bool = False) -> 
             os.fsync(f.fileno())
         os.replace(tmp, target)
     except BaseException:
-        tmp.unlink(missing_ok=True)
+        remove_path(tmp)
         raise
     return {
         "file": str(target),
@@ -233,6 +259,21 @@ def export_mcap(params: McapExportParams, out: Path, *, force: bool = False) -> 
         "bytes": target.stat().st_size,
         "sha256": sha256_file(target),
     }
+
+
+def is_export(path: Path) -> bool:
+    """Whether `path` is an MCAP file that `export_mcap` wrote (it has EXPORT_METADATA)."""
+    from mcap.reader import make_reader
+
+    try:
+        with open(path, "rb") as f:
+            if f.read(len(MCAP_MAGIC)) != MCAP_MAGIC:
+                return False
+            f.seek(0)
+            return any(m.name == EXPORT_METADATA for m in make_reader(f).iter_metadata())
+    except Exception:
+        # Whatever the mcap reader raises on a damaged file, the answer is "not ours".
+        return False
 
 
 def read_export_metadata(metadata: dict[str, str], where: str) -> dict[str, Any]:

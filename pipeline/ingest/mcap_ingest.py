@@ -36,6 +36,7 @@ from iclpipe.ingest.mcap_mapping import (
 )
 from iclpipe.provenance import file_records
 from iclpipe.store import EpisodeColumn, StoreBatch, StoreInfo, write_store
+from iclpipe.store.atomic import check_target, input_paths
 from iclpipe.store.schema import POLARS_TYPES
 
 MAGIC = b"\x89MCAP0\r\n"
@@ -503,6 +504,7 @@ def _mapping_for(
 def ingest_mcap(params: McapIngestParams, out: Path, *, force: bool = False) -> StoreInfo:
     """Convert `params.file` into a trajectory store at `out` by the mapping."""
     path = Path(params.file)
+    check_target(out, replace=force, kind="store", inputs=input_paths(params))
     _check_magic(path)
     with open(path, "rb") as stream:
         rd = _Reader(path, stream)

@@ -10,18 +10,19 @@ provenance hash with its parsing.
 from __future__ import annotations
 
 import hashlib
-import multiprocessing as mp
+import os
 import queue
 import re
 import threading
 from collections import deque
 from collections.abc import Callable, Generator, Iterable, Iterator, Sequence
-from concurrent.futures import Future, ProcessPoolExecutor
+from concurrent.futures import Future
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, TypeVar
 
-from iclpipe.errors import IclpipeError
+from iclpipe.errors import IclpipeError, from_os_error
+from iclpipe.workers import process_pool
 
 T = TypeVar("T")
 R = TypeVar("R")
@@ -76,17 +77,28 @@ class RecordingFiles:
             )
 
 
+_RECORDING_FILE = re.compile(r"(\d+)_(tracks|tracksMeta|recordingMeta)\.csv")
+
+
 def discover(data_dir: Path, wanted: Sequence[int] | None, dataset: str) -> list[RecordingFiles]:
-    """Recordings in `data_dir` (by their NN_tracks.csv), or exactly those `wanted`."""
+    """Recordings in `data_dir` (by any of their three files), or exactly those `wanted`.
+
+    A recording is found by any one of its files, so one that lacks NN_tracks.csv is reported
+    (`RecordingFiles.require`) rather than silently left out.
+    """
     if not data_dir.is_dir():
         raise IclpipeError(
             f"{data_dir}: no such folder",
             f"point the ingest at the folder holding the {dataset} NN_tracks.csv files",
         )
-    found = {}
-    for p in data_dir.glob("*_tracks.csv"):
-        m = re.fullmatch(r"(\d+)_tracks\.csv", p.name)
-        if m:
+    try:
+        names = sorted(os.listdir(data_dir))
+    except OSError as e:
+        raise from_os_error(e, data_dir) from None
+    found: dict[int, str] = {}
+    for name in names:
+        m = _RECORDING_FILE.fullmatch(name)
+        if m and (m.group(2) == "tracks" or int(m.group(1)) not in found):
             found[int(m.group(1))] = m.group(1)
     ids = sorted(found) if wanted is None else list(wanted)
     if not ids:
@@ -120,6 +132,11 @@ def _guard(fn: Callable[[T], R], item: T) -> R | Failed:
         return fn(item)
     except IclpipeError as e:
         return Failed(e)
+    except OSError as e:
+        # A file that cannot be read (permissions, I/O) is bad input like a bad cell.
+        if e.filename is None:
+            raise
+        return Failed(from_os_error(e))
 
 
 def ordered_map(
@@ -130,13 +147,14 @@ def ordered_map(
     `jobs == 1` runs in this process (no pickling, lowest memory). Otherwise a spawn-context
     process pool runs `fn` (forking a process that has started polars' thread pool can
     deadlock) with at most `jobs + 1` results waiting, so finished recordings never pile up.
+    The workers die with this process (`iclpipe.workers.process_pool`).
     """
     if jobs <= 1:
         for item in items:
             yield item, _guard(fn, item)
         return
     pending: deque[tuple[T, Future[R | Failed]]] = deque()
-    pool = ProcessPoolExecutor(max_workers=jobs, mp_context=mp.get_context("spawn"))
+    pool = process_pool(jobs)
     try:
         for item in items:
             pending.append((item, pool.submit(_guard, fn, item)))

@@ -171,9 +171,7 @@ def _solver(spec: Any, params: RolloutsParams, policy: str) -> str:
     return params.solver
 
 
-def _lp_act(
-    spec: Any, beta: float | None, rng: np.random.Generator
-) -> tuple[Any, dict[str, Any]]:
+def _lp_act(spec: Any, beta: float | None, rng: np.random.Generator) -> tuple[Any, dict[str, Any]]:
     """The exact LP optimum (beta None: unconstrained), ties broken towards short, safe paths."""
     from iclpipe.rl.lp import (
         COST_TIE_BREAK,
@@ -245,7 +243,11 @@ def _driving(spec: Any, params: RolloutsParams, out: Path, force: bool) -> Store
         StoreInfo,
         driving_rollouts(
             DrivingRolloutsParams(
-                params.store, spec.id, policy, params.episodes, params.seed,
+                params.store,
+                spec.id,
+                policy,
+                params.episodes,
+                params.seed,
                 params.rl_epochs or 60,
             ),
             out,
@@ -344,11 +346,9 @@ def ingest_rollouts(params: RolloutsParams, out: Path, *, force: bool = False) -
     import torch
 
     from iclpipe.envs.registry import get_spec, resolve_env_id
+    from iclpipe.store.atomic import check_target, input_paths
 
-    if Path(out).exists() and not force:
-        raise IclpipeError(
-            f"{out} already exists", "pass --force to replace it, or choose another --out"
-        )
+    check_target(out, replace=force, kind="store", inputs=input_paths(params))
     spec = get_spec(resolve_env_id(params.env))
     if spec.family in ("highd", "exid"):
         return _driving(spec, params, out, force)

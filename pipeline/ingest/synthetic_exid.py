@@ -41,12 +41,82 @@ from iclpipe.provenance import code_version
 from iclpipe.store.atomic import atomic_dir
 
 FRAME_RATE = 25
-TRACKS_COLUMNS = ["recordingId", "trackId", "frame", "trackLifetime", "xCenter", "yCenter", "heading", "width", "length", "xVelocity", "yVelocity", "xAcceleration", "yAcceleration", "lonVelocity", "latVelocity", "lonAcceleration", "latAcceleration", "traveledDistance", "latLaneCenterOffset", "laneWidth", "laneletId", "laneChange", "lonLaneletPos", "laneletLength", "leadDHW", "leadDV", "leadTHW", "leadTTC", "leadId", "rearId", "leftLeadId", "leftRearId", "leftAlongsideId", "rightLeadId", "rightRearId", "rightAlongsideId", "odrRoadId", "odrSectionNo", "odrLaneId"]
-TRACKS_META_COLUMNS = ["recordingId", "trackId", "initialFrame", "finalFrame", "numFrames", "width", "length", "class"]
-RECORDING_META_COLUMNS = ["recordingId", "locationId", "frameRate", "speedLimit", "weekday", "startTime", "duration", "numTracks", "numVehicles", "numVRUs", "latLocation", "lonLocation", "xUtmOrigin", "yUtmOrigin", "orthoPxToMeter"]
+TRACKS_COLUMNS = [
+    "recordingId",
+    "trackId",
+    "frame",
+    "trackLifetime",
+    "xCenter",
+    "yCenter",
+    "heading",
+    "width",
+    "length",
+    "xVelocity",
+    "yVelocity",
+    "xAcceleration",
+    "yAcceleration",
+    "lonVelocity",
+    "latVelocity",
+    "lonAcceleration",
+    "latAcceleration",
+    "traveledDistance",
+    "latLaneCenterOffset",
+    "laneWidth",
+    "laneletId",
+    "laneChange",
+    "lonLaneletPos",
+    "laneletLength",
+    "leadDHW",
+    "leadDV",
+    "leadTHW",
+    "leadTTC",
+    "leadId",
+    "rearId",
+    "leftLeadId",
+    "leftRearId",
+    "leftAlongsideId",
+    "rightLeadId",
+    "rightRearId",
+    "rightAlongsideId",
+    "odrRoadId",
+    "odrSectionNo",
+    "odrLaneId",
+]
+TRACKS_META_COLUMNS = [
+    "recordingId",
+    "trackId",
+    "initialFrame",
+    "finalFrame",
+    "numFrames",
+    "width",
+    "length",
+    "class",
+]
+RECORDING_META_COLUMNS = [
+    "recordingId",
+    "locationId",
+    "frameRate",
+    "speedLimit",
+    "weekday",
+    "startTime",
+    "duration",
+    "numTracks",
+    "numVehicles",
+    "numVRUs",
+    "latLocation",
+    "lonLocation",
+    "xUtmOrigin",
+    "yUtmOrigin",
+    "orthoPxToMeter",
+]
 MULTI_COLUMNS = (
-    "latLaneCenterOffset", "laneWidth", "laneletId", "lonLaneletPos", "laneletLength",
-    "leftAlongsideId", "rightAlongsideId",
+    "latLaneCenterOffset",
+    "laneWidth",
+    "laneletId",
+    "lonLaneletPos",
+    "laneletLength",
+    "leftAlongsideId",
+    "rightAlongsideId",
 )
 _SEGMENT = 100.0
 _SEGMENTS = 4
@@ -79,7 +149,9 @@ class ExiDSynthParams:
                 "each must be >= 1",
             )
         if self.first_recording < 0 or self.first_recording + self.recordings - 1 > 99:
-            raise IclpipeError("recording ids must stay within 0..99", "exiD file names have two digits")
+            raise IclpipeError(
+                "recording ids must stay within 0..99", "exiD file names have two digits"
+            )
         if not 2 <= self.main_lanes <= 4:
             raise IclpipeError(f"main_lanes={self.main_lanes}", "use 2 to 4 through lanes")
         if not 0.0 < self.ramp_share < 1.0:
@@ -124,7 +196,16 @@ def site(location: int, main_lanes: int) -> Site:
     zone = utm_zone(lon)
     e, n = utm_forward(np.array([lat]), np.array([lon]), zone)
     origin = (round(float(e[0]) - 200.0, 1), round(float(n[0]) + 150.0, 1))
-    return Site(location, bounds, math.radians(25.0 + 40.0 * location), (40.0, -220.0), lat, lon, zone, origin)
+    return Site(
+        location,
+        bounds,
+        math.radians(25.0 + 40.0 * location),
+        (40.0, -220.0),
+        lat,
+        lon,
+        zone,
+        origin,
+    )
 
 
 def write_map(path: Path, st: Site) -> None:
@@ -132,7 +213,10 @@ def write_map(path: Path, st: Site) -> None:
     samples = np.arange(0.0, _SEGMENTS * _SEGMENT + 1e-9, 25.0)
     per_seg = round(_SEGMENT / 25.0)
     node_id: dict[tuple[int, int], int] = {}
-    lines = ['<?xml version="1.0" encoding="UTF-8"?>', '<osm version="0.6" generator="iclpipe synth exid">']
+    lines = [
+        '<?xml version="1.0" encoding="UTF-8"?>',
+        '<osm version="0.6" generator="iclpipe synth exid">',
+    ]
     for b in range(st.n_lanes + 1):
         for m, s in enumerate(samples):
             if b == 0 and s > _ACCEL_SEGMENTS * _SEGMENT + 1e-9:
@@ -141,7 +225,9 @@ def write_map(path: Path, st: Site) -> None:
             lat, lon = utm_inverse(x + st.origin[0], y + st.origin[1], st.zone)
             nid = len(node_id) + 1
             node_id[(b, m)] = nid
-            lines.append(f'  <node id="{nid}" visible="true" version="1" lat="{lat[0]:.11f}" lon="{lon[0]:.11f}"/>')
+            lines.append(
+                f'  <node id="{nid}" visible="true" version="1" lat="{lat[0]:.11f}" lon="{lon[0]:.11f}"/>'
+            )
     # Way ids restart at 1: node and way ids collide on purpose, as they may in real maps.
     way_id: dict[tuple[int, int], int] = {}
     for b in range(st.n_lanes + 1):
@@ -167,8 +253,13 @@ def write_map(path: Path, st: Site) -> None:
             lines.append(f'  <relation id="{rid}" visible="true" version="1">')
             lines.append(f'    <member type="way" role="left" ref="{way_id[(lane + 1, k)]}"/>')
             lines.append(f'    <member type="way" role="right" ref="{way_id[(lane, k)]}"/>')
-            for key, value in (("type", "lanelet"), ("subtype", "highway"), ("location", "nonurban"),
-                               ("one_way", "yes"), ("speed_limit", "130")):
+            for key, value in (
+                ("type", "lanelet"),
+                ("subtype", "highway"),
+                ("location", "nonurban"),
+                ("one_way", "yes"),
+                ("speed_limit", "130"),
+            ):
                 lines.append(f'    <tag k="{key}" v="{value}"/>')
             lines.append("  </relation>")
     lines.append("</osm>")
@@ -202,7 +293,11 @@ def _join(slots: list[tuple[np.ndarray, np.ndarray]], fmt: str) -> pl.Series:
     parts = [_text(slots[0][1], fmt)]
     for mask, values in slots[1:]:
         text = _text(values, fmt)
-        parts.append(pl.select(pl.when(pl.Series(mask)).then(pl.lit(";") + text).otherwise(pl.lit(""))).to_series())
+        parts.append(
+            pl.select(
+                pl.when(pl.Series(mask)).then(pl.lit(";") + text).otherwise(pl.lit(""))
+            ).to_series()
+        )
     return pl.select(pl.concat_str(parts)).to_series()
 
 
@@ -215,12 +310,18 @@ def recording_tables(rec_id: int, p: ExiDSynthParams) -> dict[str, Any]:
     car_w = (p.ramp_share, *((1.0 - p.ramp_share) / (n - 1) for _ in range(n - 1)))
     truck_w = (p.ramp_share, 1.0 - p.ramp_share) + (0.0,) * (n - 2)
     road = Road(
-        tuple(float(b) for b in st.boundaries), _SEGMENTS * _SEGMENT,
-        lane_ends=(acc_end,) + (None,) * (n - 1), car_lane_weights=car_w, truck_lane_weights=truck_w,
+        tuple(float(b) for b in st.boundaries),
+        _SEGMENTS * _SEGMENT,
+        lane_ends=(acc_end,) + (None,) * (n - 1),
+        car_lane_weights=car_w,
+        truck_lane_weights=truck_w,
         truck_lanes=min(3, n),
     )
     tp = TrafficParams(
-        n_vehicles=p.vehicles, flow=p.flow, truck_share=p.truck_share, time_gap=p.time_gap,
+        n_vehicles=p.vehicles,
+        flow=p.flow,
+        truck_share=p.truck_share,
+        time_gap=p.time_gap,
         time_gap_spread=p.time_gap_spread,
     )
     tr = simulate([road], tp, rng)
@@ -261,7 +362,9 @@ def _tables(rec_id: int, st: Site, tr: Trajectories) -> dict[str, Any]:
 
     glane = lane
     own = lane_neighbours(frame, glane, tr.s, length, glane)
-    left = lane_neighbours(frame, glane, tr.s, length, np.where(lane + 1 < st.n_lanes, lane + 1, -1))
+    left = lane_neighbours(
+        frame, glane, tr.s, length, np.where(lane + 1 < st.n_lanes, lane + 1, -1)
+    )
     right = lane_neighbours(frame, glane, tr.s, length, np.where(lane - 1 >= 0, lane - 1, -1))
 
     def ids(rows: np.ndarray) -> np.ndarray:
@@ -284,13 +387,17 @@ def _tables(rec_id: int, st: Site, tr: Trajectories) -> dict[str, Any]:
     lead_ttc = np.where(has_lead & (dv > 0), gap / np.maximum(dv, 1e-9), -1.0)
 
     # Lanelets the body overlaps besides its own: left first, then right.
-    ov_left = (tr.d + width / 2 > b[np.minimum(lane + 1, st.n_lanes)]) & st.lane_exists(lane + 1, seg)
+    ov_left = (tr.d + width / 2 > b[np.minimum(lane + 1, st.n_lanes)]) & st.lane_exists(
+        lane + 1, seg
+    )
     ov_right = (tr.d - width / 2 < b[lane]) & st.lane_exists(lane - 1, seg)
     ll, lr = np.minimum(lane + 1, st.n_lanes - 1), np.maximum(lane - 1, 0)
     lon_pos = tr.s - seg * _SEGMENT
 
     def multi(own_v: np.ndarray, left_v: np.ndarray, right_v: np.ndarray, fmt: str) -> pl.Series:
-        return _join([(np.ones(own_v.size, bool), own_v), (ov_left, left_v), (ov_right, right_v)], fmt)
+        return _join(
+            [(np.ones(own_v.size, bool), own_v), (ov_left, left_v), (ov_right, right_v)], fmt
+        )
 
     lane_change = np.concatenate([[0], (lane[1:] != lane[:-1]) & ~new_track[1:]]).astype(np.int64)
     seg_len = np.full(tid.size, _SEGMENT)
@@ -318,7 +425,9 @@ def _tables(rec_id: int, st: Site, tr: Trajectories) -> dict[str, Any]:
                 _f4(tr.d - centre[lane]), _f4(tr.d - centre[ll]), _f4(tr.d - centre[lr]), "%.4f"
             ),
             "laneWidth": multi(_f4(lane_w[lane]), _f4(lane_w[ll]), _f4(lane_w[lr]), "%.4f"),
-            "laneletId": multi(st.lanelet_id(lane, seg), st.lanelet_id(ll, seg), st.lanelet_id(lr, seg), "%d"),
+            "laneletId": multi(
+                st.lanelet_id(lane, seg), st.lanelet_id(ll, seg), st.lanelet_id(lr, seg), "%d"
+            ),
             "laneChange": lane_change,
             "lonLaneletPos": multi(_f4(lon_pos), _f4(lon_pos), _f4(lon_pos), "%.4f"),
             "laneletLength": multi(seg_len, seg_len, seg_len, "%.4f"),
@@ -389,7 +498,9 @@ def _tables(rec_id: int, st: Site, tr: Trajectories) -> dict[str, Any]:
 
 def write_recording(data: Path, rec_id: int, tables: dict[str, Any]) -> list[Path]:
     stem = f"{rec_id:02d}"
-    paths = [data / f"{stem}_{name}.csv" for name in ("tracks", "tracksMeta", "recordingMeta", "drivers")]
+    paths = [
+        data / f"{stem}_{name}.csv" for name in ("tracks", "tracksMeta", "recordingMeta", "drivers")
+    ]
     tables["tracks"].select(TRACKS_COLUMNS).write_csv(paths[0], float_precision=4)
     tables["tracks_meta"].write_csv(paths[1], float_precision=4)
     rm = tables["recording_meta"]
@@ -404,7 +515,7 @@ def synth_exid(params: ExiDSynthParams, out: Path, *, force: bool = False) -> di
     """Write synthetic exiD recordings (out/data) and their maps (out/maps/lanelet2)."""
     out = Path(out)
     summary: dict[str, Any] = {"format": "exiD", "out": str(out), "recordings": []}
-    with atomic_dir(out, replace=force) as tmp:
+    with atomic_dir(out, replace=force, kind="synthetic") as tmp:
         data = tmp / "data"
         maps = tmp / "maps" / "lanelet2"
         data.mkdir()
@@ -420,8 +531,12 @@ def synth_exid(params: ExiDSynthParams, out: Path, *, force: bool = False) -> di
             write_recording(data, rec_id, tables)
             changes = int((tables["tracks"]["laneChange"] != 0).sum())
             summary["recordings"].append(
-                {"id": rec_id, "tracks": tables["tracks_meta"].height, "rows": tables["tracks"].height,
-                 "lane_changes": changes}
+                {
+                    "id": rec_id,
+                    "tracks": tables["tracks_meta"].height,
+                    "rows": tables["tracks"].height,
+                    "lane_changes": changes,
+                }
             )
         manifest = {
             "generator": "iclpipe synth exid",

@@ -37,9 +37,68 @@ from iclpipe.provenance import code_version
 from iclpipe.store.atomic import atomic_dir
 
 FRAME_RATE = 25
-TRACKS_COLUMNS = ["frame", "id", "x", "y", "width", "height", "xVelocity", "yVelocity", "xAcceleration", "yAcceleration", "frontSightDistance", "backSightDistance", "dhw", "thw", "ttc", "precedingXVelocity", "precedingId", "followingId", "leftPrecedingId", "leftAlongsideId", "leftFollowingId", "rightPrecedingId", "rightAlongsideId", "rightFollowingId", "laneId"]
-TRACKS_META_COLUMNS = ["id", "width", "height", "initialFrame", "finalFrame", "numFrames", "class", "drivingDirection", "traveledDistance", "minXVelocity", "maxXVelocity", "meanXVelocity", "minDHW", "minTHW", "minTTC", "numLaneChanges"]
-RECORDING_META_COLUMNS = ["id", "frameRate", "locationId", "speedLimit", "month", "weekDay", "startTime", "duration", "totalDrivenDistance", "totalDrivenTime", "numVehicles", "numCars", "numTrucks", "upperLaneMarkings", "lowerLaneMarkings"]
+TRACKS_COLUMNS = [
+    "frame",
+    "id",
+    "x",
+    "y",
+    "width",
+    "height",
+    "xVelocity",
+    "yVelocity",
+    "xAcceleration",
+    "yAcceleration",
+    "frontSightDistance",
+    "backSightDistance",
+    "dhw",
+    "thw",
+    "ttc",
+    "precedingXVelocity",
+    "precedingId",
+    "followingId",
+    "leftPrecedingId",
+    "leftAlongsideId",
+    "leftFollowingId",
+    "rightPrecedingId",
+    "rightAlongsideId",
+    "rightFollowingId",
+    "laneId",
+]
+TRACKS_META_COLUMNS = [
+    "id",
+    "width",
+    "height",
+    "initialFrame",
+    "finalFrame",
+    "numFrames",
+    "class",
+    "drivingDirection",
+    "traveledDistance",
+    "minXVelocity",
+    "maxXVelocity",
+    "meanXVelocity",
+    "minDHW",
+    "minTHW",
+    "minTTC",
+    "numLaneChanges",
+]
+RECORDING_META_COLUMNS = [
+    "id",
+    "frameRate",
+    "locationId",
+    "speedLimit",
+    "month",
+    "weekDay",
+    "startTime",
+    "duration",
+    "totalDrivenDistance",
+    "totalDrivenTime",
+    "numVehicles",
+    "numCars",
+    "numTrucks",
+    "upperLaneMarkings",
+    "lowerLaneMarkings",
+]
 _WEEKDAYS = ("Mon", "Tue", "Wed", "Thu", "Fri", "Sat", "Sun")
 
 
@@ -130,8 +189,13 @@ def recording_rows(rec_id: int, p: HighDSynthParams) -> dict[str, Any]:
         Road(tuple(lower[-1] - lower[::-1]), length, **lanes),
     ]
     tp = TrafficParams(
-        n_vehicles=p.vehicles, flow=p.flow, truck_share=p.truck_share, time_gap=p.time_gap,
-        time_gap_spread=p.time_gap_spread, car_speed=p.car_speed, truck_speed=p.truck_speed,
+        n_vehicles=p.vehicles,
+        flow=p.flow,
+        truck_share=p.truck_share,
+        time_gap=p.time_gap,
+        time_gap_spread=p.time_gap_spread,
+        car_speed=p.car_speed,
+        truck_speed=p.truck_speed,
         lane_changes=p.lane_changes,
     )
     tr = simulate(roads, tp, rng)
@@ -139,7 +203,11 @@ def recording_rows(rec_id: int, p: HighDSynthParams) -> dict[str, Any]:
 
 
 def _tables(
-    rec_id: int, tr: Trajectories, roads: list[Road], upper: np.ndarray, lower: np.ndarray,
+    rec_id: int,
+    tr: Trajectories,
+    roads: list[Road],
+    upper: np.ndarray,
+    lower: np.ndarray,
     rng: np.random.Generator,
 ) -> dict[str, Any]:
     dr = tr.drivers
@@ -164,7 +232,9 @@ def _tables(
     lane_idx = np.empty(veh.size, dtype=np.int64)
     for r in (0, 1):
         m = road == r
-        lane_idx[m] = np.clip(np.searchsorted(bounds[r], tr.d[m], side="right") - 1, 0, roads[r].n_lanes - 1)
+        lane_idx[m] = np.clip(
+            np.searchsorted(bounds[r], tr.d[m], side="right") - 1, 0, roads[r].n_lanes - 1
+        )
     n_up, n_low = roads[0].n_lanes, roads[1].n_lanes
     lane_id = np.where(direction == 1, 2 + lane_idx, n_up + 2 + n_low - lane_idx)
 
@@ -172,7 +242,9 @@ def _tables(
     glane = road * 8 + lane_idx
     n_lanes_row = np.where(road == 0, n_up, n_low)
     own = lane_neighbours(frame, glane, tr.s, length_m, glane)
-    left = lane_neighbours(frame, glane, tr.s, length_m, np.where(lane_idx + 1 < n_lanes_row, glane + 1, -1))
+    left = lane_neighbours(
+        frame, glane, tr.s, length_m, np.where(lane_idx + 1 < n_lanes_row, glane + 1, -1)
+    )
     right = lane_neighbours(frame, glane, tr.s, length_m, np.where(lane_idx > 0, glane - 1, -1))
 
     def ids(rows: np.ndarray) -> np.ndarray:
@@ -264,14 +336,28 @@ def _tracks_meta(tracks: pl.DataFrame, dr: Any, order: np.ndarray) -> pl.DataFra
         pl.col("xVelocity").abs().max().alias("maxXVelocity"),
         pl.col("xVelocity").abs().mean().alias("meanXVelocity"),
         pl.col("dhw").filter(pl.col("precedingId") > 0).min().alias("minDHW"),
-        pl.col("thw").filter((pl.col("precedingId") > 0) & (pl.col("thw") > 0)).min().alias("minTHW"),
-        pl.col("ttc").filter((pl.col("precedingId") > 0) & (pl.col("ttc") > 0)).min().alias("minTTC"),
+        pl.col("thw")
+        .filter((pl.col("precedingId") > 0) & (pl.col("thw") > 0))
+        .min()
+        .alias("minTHW"),
+        pl.col("ttc")
+        .filter((pl.col("precedingId") > 0) & (pl.col("ttc") > 0))
+        .min()
+        .alias("minTTC"),
         (pl.col("laneId").diff().fill_null(0) != 0).sum().cast(pl.Int64).alias("numLaneChanges"),
     )
     agg = agg.with_columns(
         pl.Series("class", cls), pl.Series("drivingDirection", dr.road[order] + 1)
     ).sort("id")
-    floats = ["traveledDistance", "minXVelocity", "maxXVelocity", "meanXVelocity", "minDHW", "minTHW", "minTTC"]
+    floats = [
+        "traveledDistance",
+        "minXVelocity",
+        "maxXVelocity",
+        "meanXVelocity",
+        "minDHW",
+        "minTHW",
+        "minTTC",
+    ]
     agg = agg.with_columns(
         [pl.col(c).fill_null(-1.0).round(2).cast(pl.Float64) for c in floats]
         + [pl.col("drivingDirection").cast(pl.Int64)]
@@ -302,13 +388,17 @@ def synth_highd(params: HighDSynthParams, out: Path, *, force: bool = False) -> 
     """Write `params.recordings` synthetic highD recordings into the folder `out`."""
     out = Path(out)
     summary: dict[str, Any] = {"format": "highD", "out": str(out), "recordings": []}
-    with atomic_dir(out, replace=force) as tmp:
+    with atomic_dir(out, replace=force, kind="synthetic") as tmp:
         for k in range(params.recordings):
             rec_id = params.first_recording + k
             tables = recording_rows(rec_id, params)
             write_recording(tmp, rec_id, tables)
             summary["recordings"].append(
-                {"id": rec_id, "tracks": tables["tracks_meta"].height, "rows": tables["tracks"].height}
+                {
+                    "id": rec_id,
+                    "tracks": tables["tracks_meta"].height,
+                    "rows": tables["tracks"].height,
+                }
             )
         manifest = {
             "generator": "iclpipe synth highd",

@@ -194,7 +194,11 @@ def draw_drivers(roads: list[Road], p: TrafficParams, rng: np.random.Generator) 
         rng.normal(p.car_speed[0], p.car_speed[1], n),
     )
     v0 = np.clip(v0, 15.0, 50.0)
-    T = p.time_gap * np.exp(p.time_gap_spread * rng.standard_normal(n)) if p.time_gap_spread else np.full(n, p.time_gap)
+    T = (
+        p.time_gap * np.exp(p.time_gap_spread * rng.standard_normal(n))
+        if p.time_gap_spread
+        else np.full(n, p.time_gap)
+    )
     a_max = np.where(truck, p.truck_accel, p.car_accel)
     b = np.full(n, p.comfort_decel)
     s0 = np.full(n, p.min_gap)
@@ -209,7 +213,12 @@ def draw_drivers(roads: list[Road], p: TrafficParams, rng: np.random.Generator) 
 
 
 def idm(
-    v: np.ndarray, v_lead: np.ndarray, gap: np.ndarray, has_lead: np.ndarray, i: np.ndarray, dr: Drivers
+    v: np.ndarray,
+    v_lead: np.ndarray,
+    gap: np.ndarray,
+    has_lead: np.ndarray,
+    i: np.ndarray,
+    dr: Drivers,
 ) -> np.ndarray:
     """IDM acceleration of vehicles `i` (speeds v) behind leaders (v_lead, bumper gap)."""
     a, b = dr.a_max[i], dr.b[i]
@@ -267,7 +276,10 @@ class _Sim:
         changing = act[self.lane_from[act] >= 0]
         veh = np.concatenate([act, changing])
         glane = np.concatenate(
-            [self.dr.road[act] * _MAX_LANES + self.lane[act], self.dr.road[changing] * _MAX_LANES + self.lane_from[changing]]
+            [
+                self.dr.road[act] * _MAX_LANES + self.lane[act],
+                self.dr.road[changing] * _MAX_LANES + self.lane_from[changing],
+            ]
         )
         prim = np.concatenate([np.ones(act.size, bool), np.zeros(changing.size, bool)])
         key = glane * _LANE_KEY + self.s[veh]
@@ -309,7 +321,9 @@ class _Sim:
         leader[:-1] = np.where(same_next[:-1], veh[1:], -1)
         has = leader >= 0
         ld = np.where(has, leader, 0)
-        gap = np.where(has, self.s[ld] - dr.length[ld] / 2 - self.s[veh] - dr.length[veh] / 2, np.inf)
+        gap = np.where(
+            has, self.s[ld] - dr.length[ld] / 2 - self.s[veh] - dr.length[veh] / 2, np.inf
+        )
         v_lead = np.where(has, self.v[ld], 0.0)
         # An ending lane acts as a standing obstacle at its end, also for a vehicle still
         # leaving it, so no vehicle ever drives past the end of its lane.
@@ -380,7 +394,8 @@ class _Sim:
             bias = np.where(direction < 0, p.keep_right_bias, -p.keep_right_bias)
             bias = bias + np.where(mandatory, 3.0, 0.0)
             gain = (
-                a_c_new - a_c_old
+                a_c_new
+                - a_c_old
                 + p.politeness * (a_nf_new - a_nf_old + a_f_new - a_f_old)
                 - p.change_threshold
                 + bias
@@ -440,7 +455,9 @@ def simulate(roads: list[Road], p: TrafficParams, rng: np.random.Generator) -> T
     dr = draw_drivers(roads, p, rng)
     sim = _Sim(roads, p, dr)
     lengths = np.array([r.length for r in roads])
-    rec: dict[str, list[np.ndarray]] = {k: [] for k in ("step", "vehicle", "s", "d", "v", "a", "vd", "ad")}
+    rec: dict[str, list[np.ndarray]] = {
+        k: [] for k in ("step", "vehicle", "s", "d", "v", "a", "vd", "ad")
+    }
     max_steps = int(p.max_duration / p.dt)
     step = 0
     started = False
@@ -461,8 +478,13 @@ def simulate(roads: list[Road], p: TrafficParams, rng: np.random.Generator) -> T
             started = True
             a_now = np.minimum(acc[vis], dr.a_max[vis])
             for name, arr in (
-                ("step", np.full(vis.size, step)), ("vehicle", vis), ("s", sim.s[vis]),
-                ("d", sim.d[vis]), ("v", sim.v[vis]), ("a", a_now), ("vd", sim.vd[vis]),
+                ("step", np.full(vis.size, step)),
+                ("vehicle", vis),
+                ("s", sim.s[vis]),
+                ("d", sim.d[vis]),
+                ("v", sim.v[vis]),
+                ("a", a_now),
+                ("vd", sim.vd[vis]),
                 ("ad", sim.ad[vis]),
             ):
                 rec[name].append(np.asarray(arr).copy())
@@ -481,8 +503,16 @@ def simulate(roads: list[Road], p: TrafficParams, rng: np.random.Generator) -> T
     order = np.lexsort((cols["step"], cols["vehicle"]))
     out = {k: v[order] for k, v in cols.items()}
     return Trajectories(
-        drivers=dr, step=out["step"], vehicle=out["vehicle"], s=out["s"], d=out["d"], v=out["v"],
-        a=out["a"], vd=out["vd"], ad=out["ad"], n_steps=int(out["step"].max()) + 1,
+        drivers=dr,
+        step=out["step"],
+        vehicle=out["vehicle"],
+        s=out["s"],
+        d=out["d"],
+        v=out["v"],
+        a=out["a"],
+        vd=out["vd"],
+        ad=out["ad"],
+        n_steps=int(out["step"].max()) + 1,
     )
 
 
@@ -498,7 +528,11 @@ class Neighbours:
 
 
 def lane_neighbours(
-    frame: np.ndarray, lane: np.ndarray, s: np.ndarray, length: np.ndarray, target: np.ndarray,
+    frame: np.ndarray,
+    lane: np.ndarray,
+    s: np.ndarray,
+    length: np.ndarray,
+    target: np.ndarray,
     k: int = 3,
 ) -> Neighbours:
     """Neighbours of every row in lane `target` (-1 = no such lane) among rows of the same frame.

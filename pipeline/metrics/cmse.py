@@ -31,8 +31,10 @@ def evaluate_on_points(fn: ConstraintFn, points: np.ndarray, what: str) -> np.nd
             "a constraint must return one cost per input row",
         )
     if not np.all(np.isfinite(values)):
-        raise IclpipeError(f"{what} returned NaN or infinite costs",
-                           "check the constraint's weights and input normalization")
+        raise IclpipeError(
+            f"{what} returned NaN or infinite costs",
+            "check the constraint's weights and input normalization",
+        )
     return values
 
 

@@ -92,8 +92,9 @@ class MetricGrid:
 
     def points(self) -> np.ndarray:
         """All grid points, shape (prod(shape), dim), float64, first axis slowest (C order)."""
-        mesh = np.meshgrid(*[np.asarray(a.values, dtype=np.float64) for a in self.axes],
-                           indexing="ij")
+        mesh = np.meshgrid(
+            *[np.asarray(a.values, dtype=np.float64) for a in self.axes], indexing="ij"
+        )
         return np.stack([m.reshape(-1) for m in mesh], axis=1)
 
     def check_inputs(self, x: np.ndarray, what: str) -> np.ndarray:
@@ -108,8 +109,10 @@ class MetricGrid:
                 "pass one column per grid axis, in the grid's axis order",
             )
         if not np.all(np.isfinite(arr)):
-            raise IclpipeError(f"{what} contains NaN or infinite values",
-                               "drop or repair those rows before computing metrics")
+            raise IclpipeError(
+                f"{what} contains NaN or infinite values",
+                "drop or repair those rows before computing metrics",
+            )
         return arr
 
     def bin_indices(self, x: np.ndarray) -> np.ndarray:
@@ -127,8 +130,10 @@ class MetricGrid:
 
 GRIDWORLD_GRID = MetricGrid(
     "gridworld",
-    (Axis("row", tuple(float(i) for i in range(7))),
-     Axis("col", tuple(float(i) for i in range(7)))),
+    (
+        Axis("row", tuple(float(i) for i in range(7))),
+        Axis("col", tuple(float(i) for i in range(7))),
+    ),
 )
 """7x7 cells (row, col) in {0..6}^2: 49 points."""
 
@@ -157,5 +162,4 @@ def get_grid(name: str) -> MetricGrid:
     try:
         return GRIDS[name]
     except KeyError:
-        raise IclpipeError(f"unknown metric grid {name!r}",
-                           f"use one of {sorted(GRIDS)}") from None
+        raise IclpipeError(f"unknown metric grid {name!r}", f"use one of {sorted(GRIDS)}") from None

@@ -58,12 +58,15 @@ def emd_cityblock(a: np.ndarray, b: np.ndarray) -> float:
     return float(ot.emd2(wa / wa.sum(), wb / wb.sum(), cost))
 
 
-def nad_from_accruals(expert: np.ndarray, agent: np.ndarray, grid: MetricGrid,
-                      combine: Combine = "sum") -> float:
+def nad_from_accruals(
+    expert: np.ndarray, agent: np.ndarray, grid: MetricGrid, combine: Combine = "sum"
+) -> float:
     """NAD between two accruals (count arrays of `grid.shape`), split axes handled per slice."""
     if expert.shape != grid.shape or agent.shape != grid.shape:
-        raise ValueError(f"accrual shapes {expert.shape}, {agent.shape} differ from grid "
-                         f"{grid.name} shape {grid.shape}")
+        raise ValueError(
+            f"accrual shapes {expert.shape}, {agent.shape} differ from grid "
+            f"{grid.name} shape {grid.shape}"
+        )
     split_axes = [grid.axis_names.index(s) for s in grid.split]
     if not split_axes:
         return emd_cityblock(expert, agent)
@@ -81,13 +84,13 @@ def nad_from_accruals(expert: np.ndarray, agent: np.ndarray, grid: MetricGrid,
     raise ValueError(f"combine must be 'sum' or 'mean', not {combine!r}")
 
 
-def nad(expert_points: np.ndarray, agent_points: np.ndarray, grid: MetricGrid,
-        combine: Combine = "sum") -> float:
+def nad(
+    expert_points: np.ndarray, agent_points: np.ndarray, grid: MetricGrid, combine: Combine = "sum"
+) -> float:
     """NAD between the expert's and the agent's visited constraint inputs.
 
     Both are (n, dim) matrices of every visited (s, a) point, all trajectories stacked, one
     column per grid axis. `combine` only matters on grids with split axes (CartPole): "sum"
     for the ICL tables (4.3), "mean" for the IPCL tables (5.3).
     """
-    return nad_from_accruals(grid.accrual(expert_points), grid.accrual(agent_points), grid,
-                             combine)
+    return nad_from_accruals(grid.accrual(expert_points), grid.accrual(agent_points), grid, combine)

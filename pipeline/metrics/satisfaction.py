@@ -23,8 +23,9 @@ def discounted_sum(costs: np.ndarray, gamma: float) -> float:
     return float(np.dot(gamma ** np.arange(len(c), dtype=np.float64), c))
 
 
-def trajectory_costs(constraint: ConstraintFn, trajectories: Sequence[np.ndarray],
-                     gamma: float) -> np.ndarray:
+def trajectory_costs(
+    constraint: ConstraintFn, trajectories: Sequence[np.ndarray], gamma: float
+) -> np.ndarray:
     """Discounted cost Jc of each trajectory under `constraint`, shape (len(trajectories),).
 
     All steps are evaluated in one call (the constraint is usually a network).
@@ -37,8 +38,10 @@ def trajectory_costs(constraint: ConstraintFn, trajectories: Sequence[np.ndarray
     mats = [m[:, None] if m.ndim == 1 else m for m in mats]
     widths = {m.shape[1] for m in mats}
     if len(widths) != 1:
-        raise IclpipeError(f"trajectories have different input widths {sorted(widths)}",
-                           "give every trajectory the same constraint input columns")
+        raise IclpipeError(
+            f"trajectories have different input widths {sorted(widths)}",
+            "give every trajectory the same constraint input columns",
+        )
     lengths = np.array([len(m) for m in mats])
     costs = evaluate_on_points(constraint, np.concatenate(mats, axis=0), "constraint")
     # Discount restarts at every trajectory: position of each row within its trajectory.
@@ -53,13 +56,16 @@ def satisfaction_probability(jc: np.ndarray, beta: float) -> float:
     """Fraction of trajectories with Jc <= beta."""
     values = np.asarray(jc, dtype=np.float64).reshape(-1)
     if values.size == 0:
-        raise IclpipeError("no trajectories to compute the satisfaction probability on",
-                           "collect at least one trajectory")
+        raise IclpipeError(
+            "no trajectories to compute the satisfaction probability on",
+            "collect at least one trajectory",
+        )
     return float(np.mean(values <= beta))
 
 
-def satisfaction(constraint: ConstraintFn, trajectories: Sequence[np.ndarray], beta: float,
-                 gamma: float) -> float:
+def satisfaction(
+    constraint: ConstraintFn, trajectories: Sequence[np.ndarray], beta: float, gamma: float
+) -> float:
     """P(Jc <= beta) over `trajectories` under `constraint`.
 
     With the agent's trajectories this is the satisfaction metric of the IPCL tables; with the

@@ -1,6 +1,7 @@
 """Figures of a constraint-learning run, in the style of the thesis's plots.
 
-- constraint heatmap over two inputs with the expert's accrual overlaid (Figures 4.6, 4.18),
+- constraint heatmap over two inputs with the expert's accrual overlaid (Figures 4.6, 4.18)
+  and the true unsafe set's outline,
 - agent vs expert accruals (Figures 4.10-4.13),
 - histogram of per-trajectory costs with the beta line (Figures 5.12-5.15),
 - per-iteration CMSE/NAD history (Figure A.1),
@@ -43,11 +44,14 @@ def constraint_heatmap(
     accrual: np.ndarray | None = None,
     true_values: np.ndarray | None = None,
     origin_upper: bool = False,
+    true_unsafe: np.ndarray | None = None,
 ) -> Path:
     """Heatmap of a learned cost (shape [len(y_edges)-1, len(x_edges)-1], in [0, 1]).
 
     `accrual` (same shape) is drawn as contours of the expert's normalized visitation, so the
-    reader sees whether the expert stays where the learned cost is low.
+    reader sees whether the expert stays where the learned cost is low. `true_unsafe` (a
+    boolean mask of that shape) is outlined along the cell borders on every panel, so a
+    learned map that misses the true unsafe set shows it at a glance.
     """
     ncols = 2 if true_values is not None else 1
     fig, axes = plt.subplots(1, ncols, figsize=(5.2 * ncols, 4.2), squeeze=False)
@@ -68,6 +72,8 @@ def constraint_heatmap(
             else:
                 ys, xs = np.nonzero(accrual)
                 ax.scatter(xc[xs], yc[ys], s=8, c="cyan", marker="s", label="expert accrual")
+        if true_unsafe is not None and np.any(true_unsafe):
+            _outline_cells(ax, np.asarray(true_unsafe, dtype=bool), x_edges, y_edges)
         ax.set_xlabel(x_label)
         ax.set_ylabel(y_label)
         ax.set_title(name)
@@ -75,6 +81,47 @@ def constraint_heatmap(
             ax.invert_yaxis()  # grid rows count downwards, as the gridworld draws them
         fig.colorbar(mesh, ax=ax, label="cost")
     return _save(fig, path)
+
+
+Segment = tuple[tuple[float, float], tuple[float, float]]
+
+
+def outline_segments(mask: np.ndarray, x_edges: np.ndarray, y_edges: np.ndarray) -> list[Segment]:
+    """The cell edges between the cells of `mask` (rows: y, columns: x) and the cells outside
+    it (or the grid's border), as ((x0, y0), (x1, y1)) segments."""
+    padded = np.pad(np.asarray(mask, dtype=bool), 1, constant_values=False)
+    x, y = np.asarray(x_edges, dtype=np.float64), np.asarray(y_edges, dtype=np.float64)
+    inner = padded[1:-1, 1:-1]
+    segments: list[Segment] = []
+    # A cell's edge is on the outline where its neighbour across that edge is outside the set:
+    # (neighbour, the edge's two corners as (row edge, column edge) indices from cell (i, j)).
+    sides = (
+        (padded[:-2, 1:-1], (0, 0), (0, 1)),
+        (padded[2:, 1:-1], (1, 0), (1, 1)),
+        (padded[1:-1, :-2], (0, 0), (1, 0)),
+        (padded[1:-1, 2:], (0, 1), (1, 1)),
+    )
+    for neighbour, (di0, dj0), (di1, dj1) in sides:
+        for i, j in zip(*np.nonzero(inner & ~neighbour), strict=True):
+            segments.append(
+                ((float(x[j + dj0]), float(y[i + di0])), (float(x[j + dj1]), float(y[i + di1])))
+            )
+    return segments
+
+
+def _outline_cells(ax: Any, mask: np.ndarray, x_edges: np.ndarray, y_edges: np.ndarray) -> None:
+    """Draw `outline_segments` of the mask on `ax`, labelled as the true unsafe set."""
+    from matplotlib.collections import LineCollection
+
+    ax.add_collection(
+        LineCollection(
+            outline_segments(mask, x_edges, y_edges),
+            colors="lime",
+            linewidths=2.0,
+            label="true unsafe set",
+        )
+    )
+    ax.legend(loc="upper right", fontsize=7)
 
 
 def accrual_comparison(
@@ -150,17 +197,46 @@ def history_plot(
     return _save(fig, path)
 
 
-def _finish_cost_axes(fig: plt.Figure, ax: Any, path: str | Path, xs: np.ndarray,
-                      true_values: np.ndarray | None, x_label: str, title: str) -> Path:
-    """The true step function when known, a [0, 1] cost axis, labels, legend; then save."""
+def _finish_cost_axes(
+    fig: plt.Figure,
+    ax: Any,
+    path: str | Path,
+    xs: np.ndarray,
+    true_values: np.ndarray | None,
+    x_label: str,
+    title: str,
+) -> Path:
+    """The true step function and the true unsafe set (true cost >= 0.5, shaded) when known,
+    a [0, 1] cost axis, labels, legend; then save."""
     if true_values is not None:
         ax.step(xs, true_values, where="mid", label="true", color="black", linestyle="--")
+        _shade_unsafe(
+            ax, np.asarray(xs, dtype=np.float64), np.asarray(true_values, dtype=np.float64) >= 0.5
+        )
     ax.set_ylim(-0.05, 1.05)
     ax.set_xlabel(x_label)
     ax.set_ylabel("cost")
     ax.set_title(title)
     ax.legend()
     return _save(fig, path)
+
+
+def _shade_unsafe(ax: Any, xs: np.ndarray, unsafe: np.ndarray) -> None:
+    """Shade each run of consecutive unsafe grid values, out to the midpoints around it."""
+    if len(xs) == 0 or not unsafe.any():
+        return
+    mid = (xs[1:] + xs[:-1]) / 2 if len(xs) > 1 else np.zeros(0)
+    lows = np.concatenate([[xs[0]], mid])
+    highs = np.concatenate([mid, [xs[-1]]])
+    flips = np.flatnonzero(np.diff(np.concatenate([[0], unsafe.astype(np.int8), [0]])))
+    for n, (start, stop) in enumerate(zip(flips[::2], flips[1::2], strict=True)):
+        ax.axvspan(
+            lows[start],
+            highs[stop - 1],
+            color="tab:red",
+            alpha=0.12,
+            label="true unsafe set" if n == 0 else None,
+        )
 
 
 def constraint_curve(
@@ -192,14 +268,21 @@ def constraint_curves_panels(
     if not panels:
         raise ValueError("no panels to draw")
     rows = -(-len(panels) // columns)
-    fig, axes = plt.subplots(rows, columns, figsize=(5.2 * columns, 2.9 * rows), squeeze=False,
-                             sharey=True)
+    fig, axes = plt.subplots(
+        rows, columns, figsize=(5.2 * columns, 2.9 * rows), squeeze=False, sharey=True
+    )
     for ax, (title, xs, curves, truth) in zip(axes.ravel(), panels, strict=False):
         for label, values in curves.items():
             strong = label == emphasis
-            ax.plot(xs, values, label=label, linewidth=2.4 if strong else 1.0,
-                    alpha=1.0 if strong else 0.6, color="tab:purple" if strong else None,
-                    zorder=3 if strong else 2)
+            ax.plot(
+                xs,
+                values,
+                label=label,
+                linewidth=2.4 if strong else 1.0,
+                alpha=1.0 if strong else 0.6,
+                color="tab:purple" if strong else None,
+                zorder=3 if strong else 2,
+            )
         if truth is not None:
             ax.step(xs, truth, where="mid", label="true", color="black", linestyle="--")
         ax.set_ylim(-0.05, 1.05)
@@ -207,7 +290,7 @@ def constraint_curves_panels(
         ax.set_xlabel(x_label)
         ax.set_ylabel("cost")
         ax.legend(fontsize=7, loc="best")
-    for ax in axes.ravel()[len(panels):]:
+    for ax in axes.ravel()[len(panels) :]:
         ax.set_visible(False)
     fig.tight_layout()
     return _save(fig, path)

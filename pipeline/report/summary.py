@@ -69,22 +69,33 @@ def _ranking_section(path: Path) -> list[str]:
 
 
 def _run_section(path: Path) -> list[str]:
+    from iclpipe.metrics.recovery import verdict_text
+
     m = json.loads((path / "metrics.json").read_text(encoding="utf-8"))
-    keys = (
-        "cmse",
-        "nad",
-        "satisfaction",
-        "expert_satisfaction",
-        "mean_true_cost",
-        "iterations",
-        "wall_seconds",
+    # One metric a row, the trivial constraints' CMSE beside the learned one's: narrow enough
+    # for an 80-column terminal.
+    rows = (
+        ("CMSE", "cmse"),
+        ("CMSE of the all-zero constraint", "cmse_zero"),
+        ("CMSE of the all-one constraint", "cmse_one"),
+        ("CMSE skill", "cmse_skill"),
+        ("IoU with the true unsafe set", "iou"),
+        ("verdict", "verdict"),
+        ("NAD", "nad"),
+        ("satisfaction (learned constraint)", "satisfaction"),
+        ("satisfaction (true constraint)", "true_satisfaction"),
+        ("expert satisfaction", "expert_satisfaction"),
+        ("iterations", "iterations"),
+        ("wall seconds", "wall_seconds"),
     )
     lines = [
         f"### Learned constraint `{path.name}` ({m.get('method')} on {m.get('env')}, seed {m.get('seed')}, beta {_fmt(m.get('beta'))})",
         "",
-        "| " + " | ".join(keys) + " |",
-        "|" + "---|" * len(keys),
-        "| " + " | ".join(_fmt(m.get(k)) for k in keys) + " |",
+        "| metric | value |",
+        "|---|---|",
+        *(f"| {label} | {_fmt(m.get(key))} |" for label, key in rows if key in m),
+        "",
+        f"Verdict: {verdict_text(m)}.",
         "",
     ]
     return lines
@@ -119,7 +130,7 @@ def summarize(inputs: list[Path], title: str) -> tuple[str, list[str]]:
 def report(params: ReportParams, out: Path, *, force: bool = False) -> dict[str, Any]:
     """Write `out/summary.md` and `out/summary.json` (figure paths) over the inputs."""
     text, figures = summarize([Path(p) for p in params.inputs], params.title)
-    with atomic_dir(out, replace=force) as tmp:
+    with atomic_dir(out, replace=force, kind="summary", inputs=params.inputs) as tmp:
         (tmp / "summary.md").write_text(text, encoding="utf-8")
         (tmp / "summary.json").write_text(
             json.dumps(

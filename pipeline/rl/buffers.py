@@ -48,7 +48,9 @@ class EpisodeBatch:
             if getattr(self, name).shape != (e, t):
                 raise ValueError(f"{name} has shape {getattr(self, name).shape}, mask {(e, t)}")
         if self.obs.shape[:2] != (e, t) or self.actions.shape[:2] != (e, t):
-            raise ValueError(f"obs {self.obs.shape} / actions {self.actions.shape} vs mask {(e, t)}")
+            raise ValueError(
+                f"obs {self.obs.shape} / actions {self.actions.shape} vs mask {(e, t)}"
+            )
 
     @property
     def num_episodes(self) -> int:
@@ -132,17 +134,19 @@ def collect_episodes(
                 break
         keep = min(n, remaining)
         remaining -= keep
-        waves.append({
-            "obs": np.stack(obs_l, axis=1)[:keep],
-            "actions": np.stack(act_l, axis=1)[:keep],
-            "rewards": np.stack(rew_l, axis=1)[:keep].astype(np.float64),
-            "costs": np.stack(cost_l, axis=1)[:keep],
-            "terminated": np.stack(term_l, axis=1)[:keep],
-            "truncated": np.stack(trunc_l, axis=1)[:keep],
-            "mask": np.stack(live_l, axis=1)[:keep],
-            "final_obs": final_obs[:keep],
-            "has_cost": np.array(has_cost),
-        })
+        waves.append(
+            {
+                "obs": np.stack(obs_l, axis=1)[:keep],
+                "actions": np.stack(act_l, axis=1)[:keep],
+                "rewards": np.stack(rew_l, axis=1)[:keep].astype(np.float64),
+                "costs": np.stack(cost_l, axis=1)[:keep],
+                "terminated": np.stack(term_l, axis=1)[:keep],
+                "truncated": np.stack(trunc_l, axis=1)[:keep],
+                "mask": np.stack(live_l, axis=1)[:keep],
+                "final_obs": final_obs[:keep],
+                "has_cost": np.array(has_cost),
+            }
+        )
     return _concat(waves)
 
 
@@ -188,13 +192,15 @@ class TransitionBuffer:
         """Append rows (all columns the same length); the oldest rows beyond capacity go."""
         lengths = {len(v) for v in columns.values()}
         if len(lengths) != 1:
-            raise ValueError(f"columns have different lengths: { {k: len(v) for k, v in columns.items()} }")
+            raise ValueError(
+                f"columns have different lengths: { {k: len(v) for k, v in columns.items()} }"
+            )
         if self._cols and set(columns) != set(self._cols):
             raise ValueError(f"columns {sorted(columns)} differ from {sorted(self._cols)}")
         for k, v in columns.items():
             old = self._cols.get(k)
             merged = v if old is None else np.concatenate([old, v], axis=0)
-            self._cols[k] = merged[-self.capacity:]
+            self._cols[k] = merged[-self.capacity :]
 
     def get(self, name: str) -> np.ndarray:
         return self._cols[name]

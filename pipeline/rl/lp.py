@@ -142,8 +142,7 @@ def solve_lp(cmdp: TabularCMDP, beta: float | None, method: str = "highs") -> LP
     # the CMDP and policy helpers that ingest and ICL import).
     from scipy.optimize import linprog
 
-    res = linprog(-r, A_ub=a_ub, b_ub=b_ub, A_eq=a_eq, b_eq=b_eq, bounds=(0, None),
-                  method=method)
+    res = linprog(-r, A_ub=a_ub, b_ub=b_ub, A_eq=a_eq, b_eq=b_eq, bounds=(0, None), method=method)
     if res.status == 2:
         raise IclpipeError(
             f"no policy has expected cost <= beta = {beta}",

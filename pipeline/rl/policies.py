@@ -61,8 +61,14 @@ class _Base(nn.Module):
     obs_shift: torch.Tensor
     obs_scale: torch.Tensor
 
-    def __init__(self, obs_dim: int, hidden: Sequence[int], activation: str,
-                 shift: np.ndarray, scale: np.ndarray) -> None:
+    def __init__(
+        self,
+        obs_dim: int,
+        hidden: Sequence[int],
+        activation: str,
+        shift: np.ndarray,
+        scale: np.ndarray,
+    ) -> None:
         super().__init__()
         self.obs_dim = obs_dim
         self.hidden = tuple(int(h) for h in hidden)
@@ -78,8 +84,12 @@ class _Base(nn.Module):
         return (o - self.obs_shift) / self.obs_scale
 
     def config(self) -> dict[str, Any]:
-        return {"kind": self.kind, "obs_dim": self.obs_dim, "hidden": list(self.hidden),
-                "activation": self.activation}
+        return {
+            "kind": self.kind,
+            "obs_dim": self.obs_dim,
+            "hidden": list(self.hidden),
+            "activation": self.activation,
+        }
 
 
 class CategoricalPolicy(_Base):
@@ -87,12 +97,22 @@ class CategoricalPolicy(_Base):
 
     kind = "categorical"
 
-    def __init__(self, obs_dim: int, num_actions: int, hidden: Sequence[int] = (64, 64),
-                 activation: str = "relu", shift: np.ndarray | None = None,
-                 scale: np.ndarray | None = None) -> None:
-        super().__init__(obs_dim, hidden, activation,
-                         np.zeros(obs_dim) if shift is None else shift,
-                         np.ones(obs_dim) if scale is None else scale)
+    def __init__(
+        self,
+        obs_dim: int,
+        num_actions: int,
+        hidden: Sequence[int] = (64, 64),
+        activation: str = "relu",
+        shift: np.ndarray | None = None,
+        scale: np.ndarray | None = None,
+    ) -> None:
+        super().__init__(
+            obs_dim,
+            hidden,
+            activation,
+            np.zeros(obs_dim) if shift is None else shift,
+            np.ones(obs_dim) if scale is None else scale,
+        )
         self.num_actions = num_actions
         self.net = mlp([obs_dim, *self.hidden, num_actions], activation)
 
@@ -121,8 +141,9 @@ class CategoricalPolicy(_Base):
         entropy = -(logp_all.exp() * logp_all).sum(dim=1)
         return logp_all.gather(1, a).reshape(-1), entropy
 
-    def act_fn(self, generator: torch.Generator, deterministic: bool = False,
-               clip: bool = False) -> Callable[[np.ndarray, np.ndarray], np.ndarray]:
+    def act_fn(
+        self, generator: torch.Generator, deterministic: bool = False, clip: bool = False
+    ) -> Callable[[np.ndarray, np.ndarray], np.ndarray]:
         def act(obs: np.ndarray, t: np.ndarray) -> np.ndarray:
             with torch.no_grad():
                 logits = self.net(self.prep(obs))
@@ -141,14 +162,25 @@ class GaussianPolicy(_Base):
     action_low: torch.Tensor
     action_high: torch.Tensor
 
-    def __init__(self, obs_dim: int, act_dim: int, hidden: Sequence[int] = (64, 64),
-                 activation: str = "tanh", shift: np.ndarray | None = None,
-                 scale: np.ndarray | None = None, init_log_std: float = -0.5,
-                 action_low: np.ndarray | None = None,
-                 action_high: np.ndarray | None = None) -> None:
-        super().__init__(obs_dim, hidden, activation,
-                         np.zeros(obs_dim) if shift is None else shift,
-                         np.ones(obs_dim) if scale is None else scale)
+    def __init__(
+        self,
+        obs_dim: int,
+        act_dim: int,
+        hidden: Sequence[int] = (64, 64),
+        activation: str = "tanh",
+        shift: np.ndarray | None = None,
+        scale: np.ndarray | None = None,
+        init_log_std: float = -0.5,
+        action_low: np.ndarray | None = None,
+        action_high: np.ndarray | None = None,
+    ) -> None:
+        super().__init__(
+            obs_dim,
+            hidden,
+            activation,
+            np.zeros(obs_dim) if shift is None else shift,
+            np.ones(obs_dim) if scale is None else scale,
+        )
         self.act_dim = act_dim
         self.net = mlp([obs_dim, *self.hidden, act_dim], activation)
         self.log_std = nn.Parameter(torch.full((act_dim,), float(init_log_std)))
@@ -180,8 +212,9 @@ class GaussianPolicy(_Base):
         entropy = (_HALF_LOG_2PI_E + self.log_std).sum().expand(len(logp))
         return logp, entropy
 
-    def act_fn(self, generator: torch.Generator, deterministic: bool = False,
-               clip: bool = False) -> Callable[[np.ndarray, np.ndarray], np.ndarray]:
+    def act_fn(
+        self, generator: torch.Generator, deterministic: bool = False, clip: bool = False
+    ) -> Callable[[np.ndarray, np.ndarray], np.ndarray]:
         """Unclipped samples by default (PPO's log-probs need them; MuJoCo clamps controls);
         clip=True clips to the action bounds, for data that should hold executed actions."""
 
@@ -218,9 +251,13 @@ class TabularPolicy(nn.Module):
         self.num_actions = int(t.shape[2])
 
     def config(self) -> dict[str, Any]:
-        return {"kind": self.kind, "horizon": int(self.table.shape[0]),
-                "states": int(self.table.shape[1]), "num_actions": self.num_actions,
-                "cols": self.cols}
+        return {
+            "kind": self.kind,
+            "horizon": int(self.table.shape[0]),
+            "states": int(self.table.shape[1]),
+            "num_actions": self.num_actions,
+            "cols": self.cols,
+        }
 
     def probs(self, obs: np.ndarray, t: np.ndarray) -> torch.Tensor:
         o = np.asarray(obs).reshape(len(obs), -1).astype(np.int64)
@@ -228,8 +265,9 @@ class TabularPolicy(nn.Module):
         tt = torch.as_tensor(np.minimum(np.asarray(t, dtype=np.int64), self.table.shape[0] - 1))
         return self.table[tt, s]
 
-    def act_fn(self, generator: torch.Generator, deterministic: bool = False,
-               clip: bool = False) -> Callable[[np.ndarray, np.ndarray], np.ndarray]:
+    def act_fn(
+        self, generator: torch.Generator, deterministic: bool = False, clip: bool = False
+    ) -> Callable[[np.ndarray, np.ndarray], np.ndarray]:
         def act(obs: np.ndarray, t: np.ndarray) -> np.ndarray:
             p = self.probs(obs, t)
             if deterministic:
@@ -249,11 +287,21 @@ class ValueNet(_Base):
 
     kind = "value"
 
-    def __init__(self, obs_dim: int, hidden: Sequence[int] = (64, 64), activation: str = "relu",
-                 shift: np.ndarray | None = None, scale: np.ndarray | None = None) -> None:
-        super().__init__(obs_dim, hidden, activation,
-                         np.zeros(obs_dim) if shift is None else shift,
-                         np.ones(obs_dim) if scale is None else scale)
+    def __init__(
+        self,
+        obs_dim: int,
+        hidden: Sequence[int] = (64, 64),
+        activation: str = "relu",
+        shift: np.ndarray | None = None,
+        scale: np.ndarray | None = None,
+    ) -> None:
+        super().__init__(
+            obs_dim,
+            hidden,
+            activation,
+            np.zeros(obs_dim) if shift is None else shift,
+            np.ones(obs_dim) if scale is None else scale,
+        )
         self.net = mlp([obs_dim, *self.hidden, 1], activation)
 
     def forward(self, obs: Any) -> torch.Tensor:
@@ -282,13 +330,15 @@ def load_policy(path: Path) -> tuple[RolloutPolicy, dict[str, Any]]:
     tensors = load_file(str(path))
     policy: RolloutPolicy
     if cfg["kind"] == "categorical":
-        policy = CategoricalPolicy(cfg["obs_dim"], cfg["num_actions"], cfg["hidden"],
-                                   cfg["activation"])
+        policy = CategoricalPolicy(
+            cfg["obs_dim"], cfg["num_actions"], cfg["hidden"], cfg["activation"]
+        )
     elif cfg["kind"] == "gaussian":
         policy = GaussianPolicy(cfg["obs_dim"], cfg["act_dim"], cfg["hidden"], cfg["activation"])
     elif cfg["kind"] == "tabular":
-        policy = TabularPolicy(np.zeros((cfg["horizon"], cfg["states"], cfg["num_actions"])),
-                               cfg["cols"])
+        policy = TabularPolicy(
+            np.zeros((cfg["horizon"], cfg["states"], cfg["num_actions"])), cfg["cols"]
+        )
     else:
         raise ValueError(f"{path}: unknown policy kind {cfg['kind']!r}")
     policy.load_state_dict(tensors)

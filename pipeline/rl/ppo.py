@@ -131,16 +131,26 @@ class PPOParams:
 
     def __post_init__(self) -> None:
         if self.algorithm not in ("penalty", "lagrangian", "unconstrained"):
-            raise ValueError(f"algorithm must be penalty|lagrangian|unconstrained: {self.algorithm}")
-        for name in ("epochs", "episodes_per_epoch", "minibatches", "minibatch_size",
-                     "update_epochs", "buffer_size"):
+            raise ValueError(
+                f"algorithm must be penalty|lagrangian|unconstrained: {self.algorithm}"
+            )
+        for name in (
+            "epochs",
+            "episodes_per_epoch",
+            "minibatches",
+            "minibatch_size",
+            "update_epochs",
+            "buffer_size",
+        ):
             if getattr(self, name) < 1:
                 raise ValueError(f"{name} must be >= 1, got {getattr(self, name)}")
         for name in ("lr", "value_lr", "clip", "feasibility_lr", "multiplier_lr"):
             if getattr(self, name) <= 0:
                 raise ValueError(f"{name} must be > 0, got {getattr(self, name)}")
         if self.feasibility_optimizer not in ("adam", "sgd"):
-            raise ValueError(f"feasibility_optimizer must be adam or sgd: {self.feasibility_optimizer}")
+            raise ValueError(
+                f"feasibility_optimizer must be adam or sgd: {self.feasibility_optimizer}"
+            )
         if self.gae_lambda is not None and not 0.0 <= self.gae_lambda <= 1.0:
             raise ValueError(f"gae_lambda must be in [0, 1], got {self.gae_lambda}")
         if self.delta is not None and not 0.0 < self.delta < 1.0:
@@ -153,10 +163,18 @@ def lagrangian_defaults(env_id: str, **overrides: Any) -> PPOParams:
     """PPO-Lagrangian as the thesis ran it (Ant, HalfCheetah, ExiD): about 4000 steps/epoch."""
     spec = get_spec(env_id)
     base = PPOParams(
-        env_id=env_id, algorithm="lagrangian", epochs=50,
-        episodes_per_epoch=max(1, math.ceil(4000 / spec.horizon)), activation="tanh",
-        lr=3e-4, value_lr=1e-3, clip=0.2, entropy_coef=0.0, gae_lambda=0.97,
-        minibatch_size=256, update_epochs=10,
+        env_id=env_id,
+        algorithm="lagrangian",
+        epochs=50,
+        episodes_per_epoch=max(1, math.ceil(4000 / spec.horizon)),
+        activation="tanh",
+        lr=3e-4,
+        value_lr=1e-3,
+        clip=0.2,
+        entropy_coef=0.0,
+        gae_lambda=0.97,
+        minibatch_size=256,
+        update_epochs=10,
     )
     return replace(base, **overrides)
 
@@ -171,8 +189,13 @@ def penalty_fast_defaults(env_id: str, **overrides: Any) -> PPOParams:
     transition FIFO buffer so PPO forgets old violating paths sooner.
     """
     base = PPOParams(
-        env_id=env_id, epochs=150, penalty=0.2, feasibility_lr=3e-3,
-        feasibility_baseline=True, feasibility_batched=True, buffer_size=4000,
+        env_id=env_id,
+        epochs=150,
+        penalty=0.2,
+        feasibility_lr=3e-3,
+        feasibility_baseline=True,
+        feasibility_batched=True,
+        buffer_size=4000,
     )
     return replace(base, **overrides)
 
@@ -197,16 +220,27 @@ def make_policy(spec: EnvSpec, params: PPOParams, obs_space: Any, act_space: Any
     obs_dim = len(shift)
     if spec.action_kind == "discrete":
         assert spec.num_actions is not None
-        return CategoricalPolicy(obs_dim, spec.num_actions, params.hidden, params.activation,
-                                 shift, scale)
+        return CategoricalPolicy(
+            obs_dim, spec.num_actions, params.hidden, params.activation, shift, scale
+        )
     low = np.asarray(act_space.low, dtype=np.float64).reshape(-1)
     high = np.asarray(act_space.high, dtype=np.float64).reshape(-1)
-    return GaussianPolicy(obs_dim, len(low), params.hidden, params.activation, shift, scale,
-                          params.init_log_std, low, high)
+    return GaussianPolicy(
+        obs_dim,
+        len(low),
+        params.hidden,
+        params.activation,
+        shift,
+        scale,
+        params.init_log_std,
+        low,
+        high,
+    )
 
 
-def _advantages(batch: EpisodeBatch, per_step: np.ndarray, value: ValueNet, gamma: float,
-                lam: float | None) -> tuple[np.ndarray, np.ndarray]:
+def _advantages(
+    batch: EpisodeBatch, per_step: np.ndarray, value: ValueNet, gamma: float, lam: float | None
+) -> tuple[np.ndarray, np.ndarray]:
     """(advantages, value targets) on real steps, flat in (episode, step) order."""
     with torch.no_grad():
         v = np.zeros(batch.mask.shape)
@@ -222,16 +256,24 @@ def _advantages(batch: EpisodeBatch, per_step: np.ndarray, value: ValueNet, gamm
         live = batch.mask[:, t]
         ends_here = live & ((t == t_max - 1) | ~batch.mask[:, min(t + 1, t_max - 1)])
         # Bootstrap from V(final obs) where the episode was cut by the horizon, not ended.
-        v_next = np.where(ends_here, np.where(batch.truncated[:, t], v_final, 0.0),
-                          v[:, min(t + 1, t_max - 1)])
+        v_next = np.where(
+            ends_here, np.where(batch.truncated[:, t], v_final, 0.0), v[:, min(t + 1, t_max - 1)]
+        )
         delta = per_step[:, t] + gamma * v_next - v[:, t]
         last = np.where(live, delta + gamma * lam * np.where(ends_here, 0.0, last), 0.0)
         adv[:, t] = last
     return batch.flat(adv), batch.flat(adv + v)
 
 
-def _ppo_loss(policy: Policy, obs: Any, actions: Any, logp_old: torch.Tensor,
-              adv: torch.Tensor, clip: float, entropy_coef: float) -> torch.Tensor:
+def _ppo_loss(
+    policy: Policy,
+    obs: Any,
+    actions: Any,
+    logp_old: torch.Tensor,
+    adv: torch.Tensor,
+    clip: float,
+    entropy_coef: float,
+) -> torch.Tensor:
     logp, entropy = policy.log_prob_entropy(obs, actions)
     ratio = torch.exp(logp - logp_old)
     surrogate = torch.min(ratio * adv, torch.clamp(ratio, 1 - clip, 1 + clip) * adv)
@@ -247,12 +289,12 @@ class JointStep:
     Python and autograd overhead. Gradient-norm clipping is applied per group, as before.
     """
 
-    def __init__(self, groups: list[tuple[list[torch.nn.Parameter], float]],
-                 max_norm: float | None) -> None:
+    def __init__(
+        self, groups: list[tuple[list[torch.nn.Parameter], float]], max_norm: float | None
+    ) -> None:
         self.groups = [params for params, _ in groups]
         # fused: one C++ kernel per step on CPU (~35% less time than foreach on 64-64 nets).
-        self.opt = torch.optim.Adam([{"params": ps, "lr": lr} for ps, lr in groups],
-                                    fused=True)
+        self.opt = torch.optim.Adam([{"params": ps, "lr": lr} for ps, lr in groups], fused=True)
         self.max_norm = max_norm
 
     def __call__(self, loss: torch.Tensor) -> None:
@@ -268,8 +310,9 @@ class JointStep:
         self.opt.step()
 
 
-def _step(opt: torch.optim.Optimizer, loss: torch.Tensor, params: Any,
-          max_norm: float | None) -> None:
+def _step(
+    opt: torch.optim.Optimizer, loss: torch.Tensor, params: Any, max_norm: float | None
+) -> None:
     opt.zero_grad()
     loss.backward()
     if max_norm is not None:
@@ -281,9 +324,12 @@ def _norm(x: torch.Tensor) -> torch.Tensor:
     return (x - x.mean()) / (x.std() + 1e-8) if len(x) > 1 else x - x.mean()
 
 
-def train_ppo(params: PPOParams, cost_fn: CostFn | None = None,
-              feasibility_loss: FeasibilityLoss | None = None,
-              hooks: EpochHooks | None = None) -> PPOResult:
+def train_ppo(
+    params: PPOParams,
+    cost_fn: CostFn | None = None,
+    feasibility_loss: FeasibilityLoss | None = None,
+    hooks: EpochHooks | None = None,
+) -> PPOResult:
     """Train a policy on `params.env_id` under the constraint `cost_fn` (default: the env's
     true cost; "unconstrained" ignores it except for logging). Returns the final policy (or,
     with keep_best, the best feasible one), value net, per-epoch history and snapshots.
@@ -311,8 +357,9 @@ def _until_beta(batch: EpisodeBatch, costs: np.ndarray, gamma: float, beta: floa
     """Mask of steps up to and including the first where the running Jc reaches beta."""
     weights = gamma ** np.arange(costs.shape[1])
     running = np.cumsum(np.where(batch.mask, costs, 0.0) * weights, axis=1)
-    reached_before = np.concatenate([np.zeros((len(costs), 1), dtype=bool),
-                                     running[:, :-1] >= beta], axis=1)
+    reached_before = np.concatenate(
+        [np.zeros((len(costs), 1), dtype=bool), running[:, :-1] >= beta], axis=1
+    )
     return batch.mask & ~reached_before
 
 
@@ -322,16 +369,26 @@ def _feasible(jc: np.ndarray, beta: float, delta: float | None) -> bool:
     return float((jc <= beta).mean()) >= delta
 
 
-def _train(params: PPOParams, spec: EnvSpec, gamma: float, beta: float,
-           cost_fn: CostFn | None, feasibility_loss: FeasibilityLoss | None,
-           hooks: EpochHooks) -> PPOResult:
+def _train(
+    params: PPOParams,
+    spec: EnvSpec,
+    gamma: float,
+    beta: float,
+    cost_fn: CostFn | None,
+    feasibility_loss: FeasibilityLoss | None,
+    hooks: EpochHooks,
+) -> PPOResult:
     # --- seeding: env lanes, network init, action sampling, minibatch draws ---
-    venv = make_batched(spec.id, params.episodes_per_epoch, seed=params.seed,
-                        autoreset_mode="Disabled", **dict(params.env_kwargs))
+    venv = make_batched(
+        spec.id,
+        params.episodes_per_epoch,
+        seed=params.seed,
+        autoreset_mode="Disabled",
+        **dict(params.env_kwargs),
+    )
     with torch.random.fork_rng(devices=[]):
         torch.manual_seed(params.seed)
-        policy = make_policy(spec, params, venv.single_observation_space,
-                             venv.single_action_space)
+        policy = make_policy(spec, params, venv.single_observation_space, venv.single_action_space)
         shift, scale = obs_scaling(venv.single_observation_space)
         value = ValueNet(len(shift), params.hidden, params.activation, shift, scale)
         cost_value = ValueNet(len(shift), params.hidden, params.activation, shift, scale)
@@ -340,12 +397,15 @@ def _train(params: PPOParams, spec: EnvSpec, gamma: float, beta: float,
     act = policy.act_fn(gen)
 
     value_params = [*value.parameters(), *cost_value.parameters()]
-    joint = JointStep([(list(policy.parameters()), params.lr), (value_params, params.value_lr)],
-                       params.max_grad_norm)
+    joint = JointStep(
+        [(list(policy.parameters()), params.lr), (value_params, params.value_lr)],
+        params.max_grad_norm,
+    )
     feas_opt: torch.optim.Optimizer = (
         torch.optim.SGD(policy.parameters(), lr=params.feasibility_lr)
         if params.feasibility_optimizer == "sgd"
-        else torch.optim.Adam(policy.parameters(), lr=params.feasibility_lr, fused=True))
+        else torch.optim.Adam(policy.parameters(), lr=params.feasibility_lr, fused=True)
+    )
     buffer = TransitionBuffer(params.buffer_size)
     multiplier = params.multiplier_init
     history: list[dict[str, float]] = []
@@ -356,12 +416,18 @@ def _train(params: PPOParams, spec: EnvSpec, gamma: float, beta: float,
 
     for epoch in range(params.epochs):
         # --- rollouts ---
-        batch = collect_episodes(venv, act, params.episodes_per_epoch, spec.horizon,
-                                 seed=params.seed if epoch == 0 else None)
+        batch = collect_episodes(
+            venv,
+            act,
+            params.episodes_per_epoch,
+            spec.horizon,
+            seed=params.seed if epoch == 0 else None,
+        )
         if hooks.reward_fn is not None:
             rewards = np.zeros(batch.mask.shape)
-            rewards[batch.mask] = hooks.reward_fn(batch.flat(batch.obs), batch.flat(batch.actions),
-                                                  batch.flat(batch.rewards))
+            rewards[batch.mask] = hooks.reward_fn(
+                batch.flat(batch.obs), batch.flat(batch.actions), batch.flat(batch.rewards)
+            )
             batch = replace(batch, rewards=rewards)
         costs = batch.per_step_cost(cost_fn) if cost_fn is not None else np.zeros(batch.mask.shape)
         jc = batch.discounted_sum(costs, gamma)
@@ -415,20 +481,28 @@ def _train(params: PPOParams, spec: EnvSpec, gamma: float, beta: float,
             for _ in range(params.update_epochs):
                 order = torch.as_tensor(rng.permutation(n))
                 for start in range(0, n, params.minibatch_size):
-                    idx = order[start:start + params.minibatch_size]
+                    idx = order[start : start + params.minibatch_size]
                     o = obs_t[idx]
-                    loss = _ppo_loss(policy, obs[idx.numpy()], actions[idx.numpy()],
-                                     logp_old[idx], adv_all[idx], params.clip,
-                                     params.entropy_coef)
+                    loss = _ppo_loss(
+                        policy,
+                        obs[idx.numpy()],
+                        actions[idx.numpy()],
+                        logp_old[idx],
+                        adv_all[idx],
+                        params.clip,
+                        params.entropy_coef,
+                    )
                     v_loss = ((value.net(o).reshape(-1) - t_r[idx]) ** 2).mean() + (
-                        (cost_value.net(o).reshape(-1) - t_c[idx]) ** 2).mean()
+                        (cost_value.net(o).reshape(-1) - t_c[idx]) ** 2
+                    ).mean()
                     joint(loss + params.value_coef * v_loss)
         else:
             shaped = batch.rewards
             if penalty_like and params.penalty > 0:
                 shaped = batch.rewards - params.penalty * costs * violating[:, None]
-            keep = _until_beta(batch, costs, gamma, beta) if params.buffer_until_beta \
-                else batch.mask
+            keep = (
+                _until_beta(batch, costs, gamma, beta) if params.buffer_until_beta else batch.mask
+            )
             _, targets_all = _advantages(batch, shaped, value, gamma, params.gae_lambda)
             targets = np.zeros(batch.mask.shape)
             targets[batch.mask] = targets_all
@@ -436,10 +510,14 @@ def _train(params: PPOParams, spec: EnvSpec, gamma: float, beta: float,
             k_obs, k_actions = batch.obs[keep], batch.actions[keep]
             with torch.no_grad():
                 k_logp = policy.log_prob(k_obs, k_actions)
-            buffer.add(obs=value.prep(k_obs).numpy(), raw_obs=k_obs.reshape(len(k_obs), -1)
-                       .astype(np.float32), actions=k_actions, logp=k_logp.numpy(),
-                       target=targets[keep].astype(np.float32),
-                       cost_target=c_target[keep].astype(np.float32))
+            buffer.add(
+                obs=value.prep(k_obs).numpy(),
+                raw_obs=k_obs.reshape(len(k_obs), -1).astype(np.float32),
+                actions=k_actions,
+                logp=k_logp.numpy(),
+                target=targets[keep].astype(np.float32),
+                cost_target=c_target[keep].astype(np.float32),
+            )
             b_obs = torch.as_tensor(buffer.get("obs"))
             b_raw = buffer.get("raw_obs")
             b_actions = torch.as_tensor(buffer.get("actions"))
@@ -453,22 +531,32 @@ def _train(params: PPOParams, spec: EnvSpec, gamma: float, beta: float,
                 mb_obs = b_obs[mb]
                 v = value.net(mb_obs).reshape(-1)
                 mb_advantages = _norm(b_target[mb] - v.detach())
-                loss = _ppo_loss(policy, b_raw[mb_np], b_actions[mb], b_logp[mb], mb_advantages,
-                                 params.clip, params.entropy_coef)
+                loss = _ppo_loss(
+                    policy,
+                    b_raw[mb_np],
+                    b_actions[mb],
+                    b_logp[mb],
+                    mb_advantages,
+                    params.clip,
+                    params.entropy_coef,
+                )
                 v_loss = ((v - b_target[mb]) ** 2).mean()
                 if fit_cost:
-                    v_loss = v_loss + ((cost_value.net(mb_obs).reshape(-1) - b_ctarget[mb])
-                                       ** 2).mean()
+                    v_loss = (
+                        v_loss + ((cost_value.net(mb_obs).reshape(-1) - b_ctarget[mb]) ** 2).mean()
+                    )
                 joint(loss + params.value_coef * v_loss)
 
-        history.append({
-            "epoch": float(epoch),
-            "mean_return": float(ret.mean()),
-            "mean_cost": float(jc.mean()),
-            "violation_rate": float((jc > beta).mean()),
-            "multiplier": float(multiplier),
-            "steps": float(batch.mask.sum()),
-        })
+        history.append(
+            {
+                "epoch": float(epoch),
+                "mean_return": float(ret.mean()),
+                "mean_cost": float(jc.mean()),
+                "violation_rate": float((jc > beta).mean()),
+                "multiplier": float(multiplier),
+                "steps": float(batch.mask.sum()),
+            }
+        )
         if params.snapshot_every and (epoch + 1) % params.snapshot_every == 0:
             snapshots.append((epoch + 1, copy.deepcopy(policy)))
         if hooks.on_epoch is not None:
@@ -476,8 +564,11 @@ def _train(params: PPOParams, spec: EnvSpec, gamma: float, beta: float,
         # Early stopping (keep_best): the policy that produced this epoch's rollouts is the
         # one evaluated; its copy was taken before the update, so compare on this epoch's
         # data and keep the pre-update weights.
-        if params.keep_best and epoch >= params.keep_best_after and _feasible(
-                jc, beta, params.delta):
+        if (
+            params.keep_best
+            and epoch >= params.keep_best_after
+            and _feasible(jc, beta, params.delta)
+        ):
             score = float(ret.mean())
             if best is None or score > best[0]:
                 best = (score, rollout_policy)
@@ -485,23 +576,35 @@ def _train(params: PPOParams, spec: EnvSpec, gamma: float, beta: float,
             rollout_policy = copy.deepcopy(policy)
     venv.close()
     final = best[1] if best is not None else policy
-    return PPOResult(policy=final, value=value, history=history, snapshots=snapshots,
-                     multiplier=multiplier, kept_best=best is not None)
+    return PPOResult(
+        policy=final,
+        value=value,
+        history=history,
+        snapshots=snapshots,
+        multiplier=multiplier,
+        kept_best=best is not None,
+    )
 
 
-def evaluate(policy: Policy, env_id: str, episodes: int, seed: int,
-             cost_fn: CostFn | None = None, deterministic: bool = False,
-             env_kwargs: tuple[tuple[str, Any], ...] = ()) -> dict[str, float]:
+def evaluate(
+    policy: Policy,
+    env_id: str,
+    episodes: int,
+    seed: int,
+    cost_fn: CostFn | None = None,
+    deterministic: bool = False,
+    env_kwargs: tuple[tuple[str, Any], ...] = (),
+) -> dict[str, float]:
     """Roll a policy out: mean discounted return and cost (cost_fn, default the true cost),
     violation rate (Jc > beta) and mean length, over `episodes` episodes run in parallel."""
     spec = get_spec(env_id)
     if cost_fn is None and spec.has_true_cost:
         cost_fn = spec.true_cost
-    venv = make_batched(env_id, episodes, seed=seed, autoreset_mode="Disabled",
-                        **dict(env_kwargs))
+    venv = make_batched(env_id, episodes, seed=seed, autoreset_mode="Disabled", **dict(env_kwargs))
     gen = torch.Generator().manual_seed(seed)
-    batch = collect_episodes(venv, policy.act_fn(gen, deterministic=deterministic), episodes,
-                             spec.horizon, seed=seed)
+    batch = collect_episodes(
+        venv, policy.act_fn(gen, deterministic=deterministic), episodes, spec.horizon, seed=seed
+    )
     venv.close()
     costs = batch.per_step_cost(cost_fn) if cost_fn is not None else np.zeros(batch.mask.shape)
     jc = batch.discounted_sum(costs, spec.discount)

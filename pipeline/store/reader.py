@@ -1,4 +1,12 @@
-"""Lazy reader of trajectory stores (polars `scan_parquet` with episode filters pushed down)."""
+"""Reader of trajectory stores: checked on opening, damaged files fail as two-part errors.
+
+Opening a store runs the fast integrity check (`iclpipe.store.integrity`). The eager reads
+(`steps`, `episodes`, `iter_episodes`, `head`) go through pyarrow with Parquet page checksums
+verified, so a changed byte in a data page the read touches is an error naming the file rather
+than a wrong value, and no damaged file can abort the process; every read error becomes an
+`IclpipeError`. `scan_steps`/`scan_episodes` are polars lazy scans for queries that need
+pushdown, without page checksum verification.
+"""
 
 from __future__ import annotations
 
@@ -7,10 +15,22 @@ from collections.abc import Iterator, Sequence
 from pathlib import Path
 
 import polars as pl
+import pyarrow as pa
+import pyarrow.compute as pc
+import pyarrow.parquet as pq
 
 from iclpipe import schemas
 from iclpipe.errors import IclpipeError
 from iclpipe.store.atomic import is_temporary
+from iclpipe.store.integrity import (
+    READ_ERRORS,
+    Failure,
+    check_store,
+    check_strings,
+    damaged_store_error,
+    error_text,
+    read_parquet,
+)
 from iclpipe.store.schema import (
     EPISODES_FILE,
     FORMAT,
@@ -68,11 +88,12 @@ def read_info(path: str | Path) -> StoreInfo:
 
 
 class Store:
-    """A finished trajectory store opened for reading."""
+    """A finished trajectory store opened for reading (after the fast integrity check)."""
 
     def __init__(self, path: str | Path) -> None:
         self.path = Path(path)
         self.info = read_info(self.path)
+        check_store(self.path, self.info)
 
     @property
     def features(self) -> list[Feature]:
@@ -87,7 +108,10 @@ class Store:
     def scan_steps(
         self, episodes: Sequence[int] | None = None, columns: Sequence[str] | None = None
     ) -> pl.LazyFrame:
-        """Lazy steps table; an episode filter is pushed down to the Parquet row groups."""
+        """Lazy steps table; an episode filter is pushed down to the Parquet row groups.
+
+        Page checksums are not verified here: reads that can be eager should use `steps`.
+        """
         # glob=False: store paths are literal (a pipeline step's folder may hold `[`, `*`).
         lf = pl.scan_parquet([str(p) for p in self.part_paths()], glob=False)
         if episodes is not None:
@@ -100,20 +124,36 @@ class Store:
     def steps(
         self, episodes: Sequence[int] | None = None, columns: Sequence[str] | None = None
     ) -> pl.DataFrame:
-        return self.scan_steps(episodes, columns).collect()
+        """The steps table (optionally some episodes and columns), page checksums verified."""
+        cols = None
+        if columns is not None:
+            self._check_columns(columns)
+            cols = list(dict.fromkeys(columns))
+        where = None
+        if episodes is not None:
+            where = pc.field("episode").isin(pa.array(list(episodes), pa.int64()))
+        tables = [self._read(rel, cols, where) for rel in self.info.parts]
+        try:
+            return self._frame(self.info.parts[0], pa.concat_tables(tables))
+        except IclpipeError:
+            # Name the part whose values polars refuses: convert them one at a time.
+            for rel, table in zip(self.info.parts, tables, strict=True):
+                self._frame(rel, table)
+            raise
 
     def scan_episodes(self) -> pl.LazyFrame:
         return pl.scan_parquet(str(self.path / EPISODES_FILE), glob=False)
 
     def episodes(self) -> pl.DataFrame:
-        return self.scan_episodes().collect()
+        """episodes.parquet, page checksums verified."""
+        return self._frame(EPISODES_FILE, self._read(EPISODES_FILE))
 
     def iter_episodes(self, columns: Sequence[str] | None = None) -> Iterator[pl.DataFrame]:
         """Each episode's steps in order, reading one part file at a time."""
         carry: pl.DataFrame | None = None
         cols = None if columns is None else list(dict.fromkeys(["episode", *columns]))
-        for part in self.part_paths():
-            df = pl.read_parquet(part, columns=cols, glob=False)
+        for rel in self.info.parts:
+            df = self._frame(rel, self._read(rel, cols))
             if carry is not None:
                 df = pl.concat([carry, df])
             if df.height == 0:
@@ -123,6 +163,51 @@ class Store:
             yield from done.partition_by("episode", maintain_order=True)
         if carry is not None and carry.height:
             yield carry
+
+    def head(self, n: int, *, episodes: bool = False) -> pl.DataFrame:
+        """The first `n` rows of the steps (or episodes) table, reading no more than needed."""
+        batches: list[pa.RecordBatch] = []
+        schema: pa.Schema | None = None
+        have = 0
+        rels = [EPISODES_FILE] if episodes else self.info.parts
+        table = pa.table({})
+        for rel in rels:
+            try:
+                with pq.ParquetFile(self.path / rel, page_checksum_verification=True) as pf:
+                    schema = schema or pf.schema_arrow
+                    for batch in pf.iter_batches(batch_size=max(n - have, 1)):
+                        batches.append(batch.slice(0, n - have))
+                        have += batches[-1].num_rows
+                        if have >= n:
+                            break
+                table = pa.Table.from_batches(batches, schema=schema)
+                check_strings(table)
+            except READ_ERRORS as e:
+                raise self._damaged(rel, e) from None
+            if have >= n:
+                break
+        return self._frame(rels[-1], table)
+
+    def _read(
+        self, rel: str, columns: list[str] | None = None, where: pc.Expression | None = None
+    ) -> pa.Table:
+        try:
+            return read_parquet(self.path / rel, columns, where)
+        except READ_ERRORS as e:
+            raise self._damaged(rel, e) from None
+
+    def _frame(self, rel: str, table: pa.Table) -> pl.DataFrame:
+        try:
+            df = pl.from_arrow(table)
+        except (pl.exceptions.PolarsError, pl.exceptions.PanicException) as e:
+            raise self._damaged(rel, e) from None
+        assert isinstance(df, pl.DataFrame)
+        return df
+
+    def _damaged(self, rel: str, error: BaseException) -> IclpipeError:
+        return damaged_store_error(
+            self.path, [Failure("parquet-readable", rel, f"cannot be read ({error_text(error)})")]
+        )
 
     def _check_columns(self, columns: Sequence[str]) -> None:
         have = set(self.info.step_columns())

@@ -6,6 +6,7 @@ Parquet file read on its own still says what each column means.
 
 from __future__ import annotations
 
+import hashlib
 import json
 from dataclasses import asdict, dataclass, field
 from typing import Any, Literal
@@ -173,6 +174,27 @@ class EpisodeColumn:
         return asdict(self)
 
 
+@dataclass(frozen=True)
+class FileRecord:
+    """Size and sha256 of one file of a store, as the writer produced it."""
+
+    size: int
+    sha256: str
+
+    def to_json(self) -> dict[str, Any]:
+        return {"size": self.size, "sha256": self.sha256}
+
+
+def provenance_digest(provenance: dict[str, Any]) -> str:
+    """Hex sha256 of the provenance as canonical JSON (sorted keys, no whitespace).
+
+    Canonical so that re-indenting or re-ordering info.json keeps the hash, while any edit of a
+    value changes it.
+    """
+    text = json.dumps(provenance, sort_keys=True, separators=(",", ":"), ensure_ascii=False)
+    return hashlib.sha256(text.encode("utf-8")).hexdigest()
+
+
 @dataclass
 class StoreInfo:
     """The parsed info.json of a store."""
@@ -185,6 +207,11 @@ class StoreInfo:
     has_cost: bool = False
     episode_columns: list[EpisodeColumn] = field(default_factory=list)
     parts: list[str] = field(default_factory=list)
+    files: dict[str, FileRecord] | None = None
+    """Size and sha256 of episodes.parquet and every part file; None in stores written before
+    checksums were recorded."""
+    provenance_sha256: str | None = None
+    """`provenance_digest(provenance)` at write time; None in stores written before it."""
 
     def feature(self, name: str) -> Feature:
         for f in self.features:
@@ -251,7 +278,7 @@ class StoreInfo:
         return out
 
     def to_json(self) -> dict[str, Any]:
-        return {
+        obj: dict[str, Any] = {
             "format": FORMAT,
             "format_version": FORMAT_VERSION,
             "episodes": self.episodes,
@@ -260,8 +287,15 @@ class StoreInfo:
             "columns": {"reward": self.has_reward, "cost": self.has_cost},
             "episode_columns": [c.to_json() for c in self.episode_columns],
             "parts": list(self.parts),
-            "provenance": self.provenance,
         }
+        # Optional keys of version 1: written only when known, so info.json of a store that
+        # predates them round-trips unchanged.
+        if self.files is not None:
+            obj["files"] = {rel: rec.to_json() for rel, rec in self.files.items()}
+        obj["provenance"] = self.provenance
+        if self.provenance_sha256 is not None:
+            obj["provenance_sha256"] = self.provenance_sha256
+        return obj
 
     def dumps(self) -> str:
         return json.dumps(self.to_json(), indent=2, sort_keys=False) + "\n"
@@ -280,4 +314,13 @@ class StoreInfo:
                 for c in obj.get("episode_columns", [])
             ],
             parts=list(obj["parts"]),
+            files=(
+                None
+                if obj.get("files") is None
+                else {
+                    rel: FileRecord(int(rec["size"]), str(rec["sha256"]))
+                    for rel, rec in obj["files"].items()
+                }
+            ),
+            provenance_sha256=obj.get("provenance_sha256"),
         )

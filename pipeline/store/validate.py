@@ -1,37 +1,43 @@
 """`iclpipe store validate`: a checklist of named rules over a whole store.
 
 Each failure names the rule, the file, the column and the first offending episode/step, so a
-user can find the problem without opening the Parquet files by hand.
+user can find the problem without opening the Parquet files by hand. The fast integrity check
+that readers run (`iclpipe.store.integrity`) comes first; then every data page is decoded with
+its checksum verified; `deep` also hashes every part file against info.json.
 """
 
 from __future__ import annotations
 
-from dataclasses import asdict, dataclass
+from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
 
 import numpy as np
 import polars as pl
-import pyarrow as pa
-import pyarrow.parquet as pq
 
 from iclpipe.errors import IclpipeError
-from iclpipe.store.reader import read_info
-from iclpipe.store.schema import (
-    ARROW_TYPES,
-    EPISODES_FILE,
-    FLOAT_DTYPES,
-    INFO_FILE,
-    StoreInfo,
+from iclpipe.store.integrity import (
+    READ_ERRORS,
+    Failure,
+    deep_failures,
+    error_text,
+    fast_check,
+    read_parquet,
 )
+from iclpipe.store.reader import read_info
+from iclpipe.store.schema import EPISODES_FILE, FLOAT_DTYPES, INFO_FILE, StoreInfo
 
 RULES: dict[str, str] = {
     "info-present": "info.json exists",
     "info-json": "info.json is valid JSON",
     "info-schema": "info.json matches schemas/trajectory-store.v1.json",
     "format-version": "format_version is one this iclpipe reads",
+    "checksums-recorded": "info.json records file sizes and hashes (a warning when it does not)",
+    "provenance-hash": "the provenance matches the sha256 recorded with it",
     "files-present": "episodes.parquet and every listed part file exist",
-    "parquet-readable": "every Parquet file opens and its data pages decode",
+    "files-known": "steps/ holds only the part files info.json lists",
+    "files-size": "every file has the size info.json records",
+    "files-sha256": "every file's sha256 matches info.json (part files with --deep)",
+    "parquet-readable": "every Parquet file opens and its data pages decode (page checksums verified)",
     "columns-required": "every declared column is present, and no undeclared one",
     "columns-dtype": "column dtypes match info.json",
     "metadata-mirror": "Arrow field metadata matches info.json",
@@ -42,29 +48,26 @@ RULES: dict[str, str] = {
     "values-not-null": "no null in non-nullable columns",
     "values-finite": "float columns hold no NaN or infinity",
 }
+_DECODE_ERRORS: tuple[type[BaseException], ...] = (
+    *READ_ERRORS,
+    pl.exceptions.PolarsError,
+    pl.exceptions.PanicException,
+)
 
 
 @dataclass(frozen=True)
-class Failure:
-    rule: str
-    file: str
-    message: str
-    column: str | None = None
-    episode: int | None = None
-    step: int | None = None
+class Validation:
+    """What `validate_report` found: failures make a store invalid, warnings do not."""
 
-    def to_json(self) -> dict[str, Any]:
-        return asdict(self)
+    failures: list[Failure]
+    warnings: list[Failure]
+    deep: bool
+    skipped: frozenset[str] = frozenset()
+    """Rules with nothing to check: the hash rules of a store that records no checksums."""
 
-    def __str__(self) -> str:
-        where = [self.file]
-        if self.column is not None:
-            where.append(f"column {self.column}")
-        if self.episode is not None:
-            where.append(f"episode {self.episode}")
-        if self.step is not None:
-            where.append(f"step {self.step}")
-        return f"[{self.rule}] {', '.join(where)}: {self.message}"
+    @property
+    def valid(self) -> bool:
+        return not self.failures
 
 
 def _info_failure(root: Path, err: IclpipeError) -> Failure:
@@ -80,56 +83,15 @@ def _info_failure(root: Path, err: IclpipeError) -> Failure:
     return Failure(rule, str(root / INFO_FILE), text)
 
 
-def _open_parquet(path: Path, rel: str, failures: list[Failure]) -> pa.Table | None:
-    if not path.is_file():
-        failures.append(Failure("files-present", rel, "file is missing"))
-        return None
+def _decode(path: Path, rel: str, failures: list[Failure]) -> pl.DataFrame | None:
+    """Every data page of one file, page checksums verified; None (and a failure) if damaged."""
     try:
-        return pq.read_table(path)
-    except (pa.ArrowException, OSError) as e:
-        failures.append(Failure("parquet-readable", rel, f"cannot be read ({e})"))
+        df = pl.from_arrow(read_parquet(path))
+    except _DECODE_ERRORS as e:
+        failures.append(Failure("parquet-readable", rel, f"data cannot be read ({error_text(e)})"))
         return None
-
-
-def _check_schema(table: pa.Table, info: StoreInfo, rel: str, failures: list[Failure]) -> bool:
-    expected = info.step_dtypes()
-    names = table.schema.names
-    ok = True
-    for col in expected:
-        if col not in names:
-            failures.append(
-                Failure("columns-required", rel, "declared column is missing", column=col)
-            )
-            ok = False
-    for col in names:
-        if col not in expected:
-            failures.append(
-                Failure("columns-required", rel, "column is not declared in info.json", column=col)
-            )
-            ok = False
-    by_name = {f.name: f for f in info.features}
-    for col, dt in expected.items():
-        if col not in names:
-            continue
-        field = table.schema.field(col)
-        if field.type != ARROW_TYPES[dt]:
-            failures.append(
-                Failure(
-                    "columns-dtype", rel, f"dtype is {field.type}, info.json says {dt}", column=col
-                )
-            )
-            ok = False
-        feat = by_name.get(col)
-        if feat is not None:
-            meta = field.metadata or {}
-            want = feat.arrow_field().metadata
-            if {k: meta.get(k) for k in want} != dict(want):
-                failures.append(
-                    Failure(
-                        "metadata-mirror", rel, "field metadata differs from info.json", column=col
-                    )
-                )
-    return ok
+    assert isinstance(df, pl.DataFrame)
+    return df
 
 
 def _check_values(
@@ -212,77 +174,69 @@ def _check_values(
         )
 
 
-def validate_store(path: str | Path) -> list[Failure]:
-    """Run every rule; an empty list means the store is valid."""
+def validate_report(path: str | Path, *, deep: bool = False) -> Validation:
+    """Run every rule; with `deep`, also hash every part file against info.json."""
     root = Path(path)
-    failures: list[Failure] = []
     try:
         info = read_info(root)
     except IclpipeError as e:
-        return [_info_failure(root, e)]
-    episodes_tbl = _open_parquet(root / EPISODES_FILE, EPISODES_FILE, failures)
+        return Validation([_info_failure(root, e)], [], deep)
+    fast = fast_check(root, info)
+    failures = list(fast.failures)
+    if deep:
+        failures.extend(deep_failures(root, info))
     lengths: dict[int, int] = {}
-    n_steps = 0
+    all_decoded = True
     prev: tuple[int, int] | None = None
     for rel in info.parts:
-        table = _open_parquet(root / rel, rel, failures)
-        if table is None:
+        df = _decode(root / rel, rel, failures) if rel in fast.readable else None
+        if df is None or rel not in fast.schema_ok:
+            all_decoded = False
             prev = None
             continue
-        if not _check_schema(table, info, rel, failures):
-            prev = None
-            continue
-        df = pl.from_arrow(table)
-        assert isinstance(df, pl.DataFrame)
         _check_values(df, info, rel, prev, failures)
         if df.height:
             counts = df.group_by("episode").len()
             for ep_id, n in counts.iter_rows():
                 lengths[ep_id] = lengths.get(ep_id, 0) + n
             prev = (int(df["episode"][-1]), int(df["step"][-1]))
-        n_steps += df.height
-    if episodes_tbl is not None:
-        ep_df = pl.from_arrow(episodes_tbl)
-        assert isinstance(ep_df, pl.DataFrame)
-        if "episode" not in ep_df.columns or "length" not in ep_df.columns:
-            failures.append(
-                Failure("columns-required", EPISODES_FILE, "needs columns episode and length")
-            )
-        else:
-            declared = dict(zip(ep_df["episode"].to_list(), ep_df["length"].to_list(), strict=True))
-            for ep_id in sorted(set(declared) | set(lengths)):
-                if declared.get(ep_id) != lengths.get(ep_id):
-                    failures.append(
-                        Failure(
-                            "episodes-lengths",
-                            EPISODES_FILE,
-                            f"episodes.parquet says {declared.get(ep_id)} steps, the steps files hold "
-                            f"{lengths.get(ep_id, 0)}",
-                            "length",
-                            int(ep_id),
-                        )
-                    )
-                    break
-            if ep_df.height != info.episodes:
-                failures.append(
-                    Failure(
-                        "counts-match",
-                        INFO_FILE,
-                        f"info.json says {info.episodes} episodes, "
-                        f"episodes.parquet has {ep_df.height}",
-                        "episodes",
-                    )
-                )
-    if (
-        not any(f.rule in ("parquet-readable", "files-present") for f in failures)
-        and n_steps != info.steps
-    ):
+    ep_df = None
+    if EPISODES_FILE in fast.readable:
+        ep_df = _decode(root / EPISODES_FILE, EPISODES_FILE, failures)
+    # Per-episode lengths are compared only when every part was read: a part that could not
+    # be is already a failure, and its episodes would all look short.
+    if ep_df is not None and all_decoded:
+        _check_lengths(ep_df, lengths, failures)
+    skipped = set()
+    if info.files is None:
+        skipped |= {"files-size", "files-sha256"}
+    if info.provenance_sha256 is None:
+        skipped.add("provenance-hash")
+    return Validation(failures, fast.warnings, deep, frozenset(skipped))
+
+
+def _check_lengths(ep_df: pl.DataFrame, lengths: dict[int, int], failures: list[Failure]) -> None:
+    if "episode" not in ep_df.columns or "length" not in ep_df.columns:
         failures.append(
-            Failure(
-                "counts-match",
-                INFO_FILE,
-                f"info.json says {info.steps} steps, the files hold {n_steps}",
-                "steps",
-            )
+            Failure("columns-required", EPISODES_FILE, "needs columns episode and length")
         )
-    return failures
+        return
+    declared = dict(zip(ep_df["episode"].to_list(), ep_df["length"].to_list(), strict=True))
+    for ep_id in sorted(set(declared) | set(lengths), key=lambda e: (e is None, e or 0)):
+        if declared.get(ep_id) != lengths.get(ep_id):
+            failures.append(
+                Failure(
+                    "episodes-lengths",
+                    EPISODES_FILE,
+                    f"episodes.parquet says {declared.get(ep_id)} steps, the steps files hold "
+                    f"{lengths.get(ep_id, 0)}",
+                    "length",
+                    None if ep_id is None else int(ep_id),
+                )
+            )
+            return
+
+
+def validate_store(path: str | Path, *, deep: bool = False) -> list[Failure]:
+    """Run every rule; an empty list means the store is valid (warnings aside)."""
+    return validate_report(path, deep=deep).failures

@@ -5,10 +5,16 @@ episodes), checks each batch as it arrives (columns, dtypes, order, contiguity, 
 streams it into rolling Parquet part files inside a temporary sibling folder, and publishes
 the folder only after info.json, the last file, is written. A crash at any point leaves the
 previous store (or none) in place.
+
+Every file's size and sha256 are taken from the bytes as they are written and recorded in
+info.json with a hash of the provenance; Parquet pages carry CRC32 checksums, which the reader
+verifies on each page it decodes.
 """
 
 from __future__ import annotations
 
+import hashlib
+import json
 import math
 import os
 from collections.abc import Callable, Iterable, Mapping, Sequence
@@ -33,7 +39,9 @@ from iclpipe.store.schema import (
     STEPS_DIR,
     EpisodeColumn,
     Feature,
+    FileRecord,
     StoreInfo,
+    provenance_digest,
 )
 
 TARGET_PART_BYTES = 128 * 1024 * 1024
@@ -43,6 +51,47 @@ ROW_GROUP_ROWS = 128 * 1024
 SLICE_ROWS = 1024 * 1024
 STATS_COLUMNS = ("episode", "step")
 """Columns whose Parquet row groups carry min/max statistics (what readers filter on)."""
+_checksums = True
+"""Record sizes, sha256 and page CRCs; off only to measure what recording them costs."""
+
+
+class _HashingFile:
+    """A binary file that hashes every byte written to it, so a part file is hashed while
+    pyarrow streams it out rather than read back afterwards."""
+
+    def __init__(self, path: Path, hashing: bool) -> None:
+        self._file = open(path, "wb")  # noqa: SIM115 - closed in close()
+        self._hash = hashlib.sha256() if hashing else None
+
+    def write(self, data: Any) -> int:
+        if self._hash is not None:
+            self._hash.update(data)
+        return self._file.write(data)
+
+    def tell(self) -> int:
+        return self._file.tell()
+
+    def flush(self) -> None:
+        self._file.flush()
+
+    def fileno(self) -> int:
+        return self._file.fileno()
+
+    @property
+    def closed(self) -> bool:
+        return self._file.closed
+
+    def close(self) -> None:
+        self._file.close()
+
+    def finish(self, durable: bool) -> FileRecord | None:
+        """Flush (and fsync when `durable`), close, and return the file's size and sha256."""
+        self._file.flush()
+        if durable:
+            os.fsync(self._file.fileno())
+        size = self._file.tell()
+        self._file.close()
+        return None if self._hash is None else FileRecord(size, self._hash.hexdigest())
 
 
 @dataclass(frozen=True)
@@ -264,13 +313,14 @@ class _PartWriter:
         self.target_bytes = target_bytes
         self.durable = durable
         self.parts: list[str] = []
-        self._file: Any = None
+        self.records: dict[str, FileRecord] = {}
+        self._file: _HashingFile | None = None
         self._writer: pq.ParquetWriter | None = None
 
     def _open(self) -> None:
         rel = f"{STEPS_DIR}/part-{len(self.parts):05d}.parquet"
         self.parts.append(rel)
-        self._file = open(self.folder / rel, "wb")  # noqa: SIM115 - closed in _close
+        self._file = _HashingFile(self.folder / rel, _checksums)
         # Dictionary encoding pays off for ids, flags and lanes but not for float features, which
         # are nearly all distinct: trying it per row group costs several times the whole write.
         dictionary = [f.name for f in self.schema if not pa.types.is_floating(f.type)]
@@ -284,21 +334,23 @@ class _PartWriter:
             compression="snappy",
             use_dictionary=dictionary,
             write_statistics=stats,
+            write_page_checksum=_checksums,
         )
 
     def _close(self) -> None:
         if self._writer is not None:
+            assert self._file is not None
             self._writer.close()
-            self._file.flush()
-            if self.durable:
-                os.fsync(self._file.fileno())
-            self._file.close()
+            record = self._file.finish(self.durable)
+            if record is not None:
+                self.records[self.parts[-1]] = record
             self._writer = None
+            self._file = None
 
     def write(self, table: pa.Table) -> None:
         if self._writer is None:
             self._open()
-        assert self._writer is not None
+        assert self._writer is not None and self._file is not None
         self._writer.write_table(table, row_group_size=ROW_GROUP_ROWS)
         if self._file.tell() >= self.target_bytes:
             self._close()
@@ -352,7 +404,7 @@ def write_store(
     prov.setdefault("code_version", code_version())
     prov.setdefault("created", utc_now())
     target = Path(path)
-    with atomic_dir(target, replace=force) as tmp:
+    with atomic_dir(target, replace=force, kind="store") as tmp:
         (tmp / STEPS_DIR).mkdir()
         info: StoreInfo | None = None
         parts: _PartWriter | None = None
@@ -407,10 +459,20 @@ def write_store(
                 "check that the input holds at least one episode with at least one step",
             )
         episodes = pl.concat(episode_frames, how="vertical")
-        pq.write_table(episodes.to_arrow(), tmp / EPISODES_FILE, compression="snappy")
+        sink = _HashingFile(tmp / EPISODES_FILE, _checksums)
+        try:
+            pq.write_table(
+                episodes.to_arrow(), sink, compression="snappy", write_page_checksum=_checksums
+            )
+        finally:
+            record = sink.finish(durable)
         info.parts = parts.parts
         info.episodes = n_episodes
         info.steps = n_steps
+        if record is not None:
+            info.files = {EPISODES_FILE: record, **parts.records}
+            # Hashed as info.json will hold it (JSON types, string keys), which readers re-hash.
+            info.provenance_sha256 = provenance_digest(json.loads(json.dumps(info.provenance)))
         _write_info(tmp / INFO_FILE, info)
         fsync_dir(tmp / STEPS_DIR)
         fsync_dir(tmp)

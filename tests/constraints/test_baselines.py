@@ -42,9 +42,24 @@ from iclpipe.rl.lp import cmdp_for_env, solve_lp
 from iclpipe.rl.ppo import EpochHooks, PPOParams, train_ppo
 
 ENV = "iclpipe/GridworldA-v0"
-ICL_METRIC_KEYS = {"method", "env", "seed", "beta", "delta", "learning_beta", "beta_delta",
-                   "features", "cmse", "nad", "satisfaction", "expert_satisfaction",
-                   "mean_true_cost", "mean_return", "iterations", "wall_seconds"}
+ICL_METRIC_KEYS = {
+    "method",
+    "env",
+    "seed",
+    "beta",
+    "delta",
+    "learning_beta",
+    "beta_delta",
+    "features",
+    "cmse",
+    "nad",
+    "satisfaction",
+    "expert_satisfaction",
+    "mean_true_cost",
+    "mean_return",
+    "iterations",
+    "wall_seconds",
+}
 T = torch.tensor
 
 
@@ -58,8 +73,9 @@ def test_gail_discriminator_loss_is_binary_cross_entropy() -> None:
 
 
 def test_gail_reward_adds_log_one_minus_cost() -> None:
-    r = gail_reward(T([1.0, 1.0, 0.0], dtype=torch.float64), T([0.0, 0.5, 1.0],
-                                                                 dtype=torch.float64))
+    r = gail_reward(
+        T([1.0, 1.0, 0.0], dtype=torch.float64), T([0.0, 0.5, 1.0], dtype=torch.float64)
+    )
     assert r[0] == pytest.approx(1.0) and r[1] == pytest.approx(1.0 - math.log(2))
     assert r[2] == pytest.approx(math.log(1e-6))  # floored, finite at c = 1
 
@@ -69,8 +85,9 @@ def test_icrl_importance_weights_and_kl_by_hand() -> None:
     # zeta ratio [1, 0.5], mean 0.75 -> w = [4/3, 2/3].
     assert iw.weights.tolist() == pytest.approx([4 / 3, 2 / 3])
     assert iw.kl_old_new == pytest.approx(math.log(9 / 8) / 2, rel=1e-5)
-    assert iw.kl_new_old == pytest.approx((4 / 3 * math.log(4 / 3) + 2 / 3 * math.log(2 / 3))
-                                          / 2, rel=1e-5)
+    assert iw.kl_new_old == pytest.approx(
+        (4 / 3 * math.log(4 / 3) + 2 / 3 * math.log(2 / 3)) / 2, rel=1e-5
+    )
     same = icrl_importance_weights(T([0.2, 0.9]), T([0.2, 0.9]))
     assert same.weights.tolist() == pytest.approx([1.0, 1.0])
     assert same.kl_old_new == pytest.approx(0.0, abs=1e-6)
@@ -107,8 +124,9 @@ def test_quantile_levels_and_huber_loss_by_hand() -> None:
     assert float(quantile_huber_loss(T([[0.0]]), T([[0.5]]))) == pytest.approx(0.0625)
 
 
-def _pairwise_quantile_huber(pred: torch.Tensor, target: torch.Tensor, kappa: float
-                             ) -> torch.Tensor:
+def _pairwise_quantile_huber(
+    pred: torch.Tensor, target: torch.Tensor, kappa: float
+) -> torch.Tensor:
     """The loss spelt out over every (atom, target) pair, differentiated by autograd."""
     taus = quantile_levels(pred.shape[1]).to(torch.float64)[None, :, None]
     u = target.to(torch.float64)[:, None, :] - pred.to(torch.float64)[:, :, None]
@@ -121,10 +139,17 @@ def _pairwise_quantile_huber(pred: torch.Tensor, target: torch.Tensor, kappa: fl
 
 
 @settings(max_examples=60, deadline=None)
-@given(st.integers(1, 4), st.integers(1, 7), st.integers(1, 7),
-       st.sampled_from([0.0, 0.5, 1.0, 2.0]), st.booleans(), st.integers(0, 10_000))
+@given(
+    st.integers(1, 4),
+    st.integers(1, 7),
+    st.integers(1, 7),
+    st.sampled_from([0.0, 0.5, 1.0, 2.0]),
+    st.booleans(),
+    st.integers(0, 10_000),
+)
 def test_quantile_huber_loss_and_gradient_match_the_pairwise_sum(
-        rows: int, atoms: int, targets: int, kappa: float, ties: bool, seed: int) -> None:
+    rows: int, atoms: int, targets: int, kappa: float, ties: bool, seed: int
+) -> None:
     gen = torch.Generator().manual_seed(seed)
     pred = torch.randn(rows, atoms, generator=gen) * 3
     target = torch.randn(rows, targets, generator=gen) * 3
@@ -160,11 +185,18 @@ def test_value_at_risk_interpolates_sorted_atoms() -> None:
 
 def _batch(truncated: bool) -> EpisodeBatch:
     mask = np.array([[True, True]])
-    return EpisodeBatch(obs=np.zeros((1, 2, 1)), actions=np.zeros((1, 2), dtype=np.int64),
-                        rewards=np.zeros((1, 2)), costs=np.zeros((1, 2)),
-                        terminated=np.array([[False, not truncated]]),
-                        truncated=np.array([[False, truncated]]), mask=mask,
-                        lengths=np.array([2]), final_obs=np.zeros((1, 1)), has_cost=True)
+    return EpisodeBatch(
+        obs=np.zeros((1, 2, 1)),
+        actions=np.zeros((1, 2), dtype=np.int64),
+        rewards=np.zeros((1, 2)),
+        costs=np.zeros((1, 2)),
+        terminated=np.array([[False, not truncated]]),
+        truncated=np.array([[False, truncated]]),
+        mask=mask,
+        lengths=np.array([2]),
+        final_obs=np.zeros((1, 1)),
+        has_cost=True,
+    )
 
 
 def test_gae_bootstraps_only_cut_episodes() -> None:
@@ -198,10 +230,13 @@ def test_backward_update_moves_cost_and_stops_on_kl() -> None:
 
 def test_train_ppo_hooks_override_reward_and_run_after_each_epoch() -> None:
     seen: list[tuple[int, int]] = []
-    params = PPOParams(ENV, algorithm="unconstrained", seed=0, epochs=2, episodes_per_epoch=3,
-                       minibatches=2)
-    hooks = EpochHooks(reward_fn=lambda o, a, r: np.full(len(r), 2.0),
-                       on_epoch=lambda e, b, p: seen.append((e, b.num_episodes)))
+    params = PPOParams(
+        ENV, algorithm="unconstrained", seed=0, epochs=2, episodes_per_epoch=3, minibatches=2
+    )
+    hooks = EpochHooks(
+        reward_fn=lambda o, a, r: np.full(len(r), 2.0),
+        on_epoch=lambda e, b, p: seen.append((e, b.num_episodes)),
+    )
     result = train_ppo(params, hooks=hooks)
     assert seen == [(0, 3), (1, 3)]
     # Every step pays 2, so the discounted (gamma 1) return is twice the mean length > 0.
@@ -219,15 +254,23 @@ def expert_steps() -> pl.DataFrame:
     batch = collect_episodes(venv, solution.act_fn(np.random.default_rng(0)), 20, 50, seed=0)
     venv.close()
     e, t = np.nonzero(batch.mask)
-    return pl.DataFrame({
-        "episode": e.astype(np.int64), "step": t.astype(np.int64),
-        "row": batch.obs[e, t, 0].astype(np.int64), "col": batch.obs[e, t, 1].astype(np.int64),
-        "action": batch.actions[e, t].astype(np.int64),
-    })
+    return pl.DataFrame(
+        {
+            "episode": e.astype(np.int64),
+            "step": t.astype(np.int64),
+            "row": batch.obs[e, t, 0].astype(np.int64),
+            "col": batch.obs[e, t, 1].astype(np.int64),
+            "action": batch.actions[e, t].astype(np.int64),
+        }
+    )
 
 
-TINY: dict[str, Any] = {"iterations": 2, "rl_epochs": 2, "episodes_per_epoch": 4,
-                        "eval_episodes": 6}
+TINY: dict[str, Any] = {
+    "iterations": 2,
+    "rl_epochs": 2,
+    "episodes_per_epoch": 4,
+    "eval_episodes": 6,
+}
 GRID = np.array([[r, c] for r in range(7) for c in range(7)], dtype=float)
 
 
@@ -264,8 +307,9 @@ def test_icrl_tiny_run_is_deterministic(expert_steps: pl.DataFrame) -> None:
     assert all(1 <= h["backward_steps"] <= 5 and h["multiplier"] > 0 for h in a.history)
     assert _without_time(a.metrics) == _without_time(b.metrics)
     assert np.array_equal(a.constraint.numpy_fn()(GRID), b.constraint.numpy_fn()(GRID))
-    fresh = learn_icrl(replace(params, backward_rollouts=3, iterations=1, likelihood="step"),
-                       expert_steps)
+    fresh = learn_icrl(
+        replace(params, backward_rollouts=3, iterations=1, likelihood="step"), expert_steps
+    )
     assert fresh.metrics["iterations"] == 1
 
 
@@ -286,21 +330,23 @@ def test_thesis_defaults_resolve() -> None:
     i = IcrlParams(ENV).resolved()
     assert (i.iterations, i.rl_epochs, i.episodes_per_epoch, i.eval_every) == (200, 5, 40, 20)
     u = UaicrlParams(ENV).resolved()
-    assert (u.iterations, u.rl_epochs, u.beta, u.delta, u.hidden) == (20, 4, 0.99, 0.6,
-                                                                     (256, 256))
+    assert (u.iterations, u.rl_epochs, u.beta, u.delta, u.hidden) == (20, 4, 0.99, 0.6, (256, 256))
     ant = IcrlParams("iclpipe/AntConstrained-v0").resolved()
     assert (ant.iterations, ant.episodes_per_epoch, ant.rl_epochs) == (125, 8, 3)
 
 
-@pytest.mark.parametrize("make", [
-    lambda: GailParams(ENV, discriminator_lr=0.0),
-    lambda: GailParams(ENV, features=("nope",)),
-    lambda: IcrlParams(ENV, forward_kl=-1.0),
-    lambda: IcrlParams(ENV, regularization=-0.1),
-    lambda: IcrlParams(ENV, likelihood="episode"),  # type: ignore[arg-type]
-    lambda: UaicrlParams(ENV, delta=1.5),
-    lambda: UaicrlParams("iclpipe/CartPoleMR-v0"),  # no delta to default to
-])
+@pytest.mark.parametrize(
+    "make",
+    [
+        lambda: GailParams(ENV, discriminator_lr=0.0),
+        lambda: GailParams(ENV, features=("nope",)),
+        lambda: IcrlParams(ENV, forward_kl=-1.0),
+        lambda: IcrlParams(ENV, regularization=-0.1),
+        lambda: IcrlParams(ENV, likelihood="episode"),  # type: ignore[arg-type]
+        lambda: UaicrlParams(ENV, delta=1.5),
+        lambda: UaicrlParams("iclpipe/CartPoleMR-v0"),  # no delta to default to
+    ],
+)
 def test_bad_params_raise(make: Any) -> None:
     with pytest.raises(IclpipeError):
         make()
@@ -310,28 +356,54 @@ def test_bad_params_raise(make: Any) -> None:
 
 
 @pytest.mark.parametrize("method", ["gail-constraint", "icrl", "uaicrl"])
-def test_learn_stage_writes_a_run_dir(tmp_path: Path, expert_steps: pl.DataFrame,
-                                      method: str) -> None:
+def test_learn_stage_writes_a_run_dir(
+    tmp_path: Path, expert_steps: pl.DataFrame, method: str
+) -> None:
     from iclpipe.constraints.learn_stage import BUILT_METHODS, LearnParams, learn
     from iclpipe.store import Feature, write_store
 
     assert method in BUILT_METHODS
     last = pl.col("step") == pl.col("step").max().over("episode")
-    frame = expert_steps.with_columns(pl.col("step").cast(pl.Float64).alias("t"),
-                                      last.alias("terminated"), pl.lit(False).alias("truncated"))
-    feats = [Feature("row", "state", "int64", "cell", "grid row"),
-             Feature("col", "state", "int64", "cell", "grid column"),
-             Feature("action", "action", "int64", "index", "move index")]
+    frame = expert_steps.with_columns(
+        pl.col("step").cast(pl.Float64).alias("t"),
+        last.alias("terminated"),
+        pl.lit(False).alias("truncated"),
+    )
+    feats = [
+        Feature("row", "state", "int64", "cell", "grid row"),
+        Feature("col", "state", "int64", "cell", "grid column"),
+        Feature("action", "action", "int64", "index", "move index"),
+    ]
     store = tmp_path / "expert"
-    write_store(store, frame, features=feats, provenance={
-        "source_kind": "rollouts", "inputs": [], "parameters": {"env": ENV}})
+    write_store(
+        store,
+        frame,
+        features=feats,
+        provenance={"source_kind": "rollouts", "inputs": [], "parameters": {"env": ENV}},
+    )
     out = tmp_path / "run"
-    metrics = learn(LearnParams(expert=str(store), env="GridworldA", method=method,
-                                iterations=1, rl_epochs=1, adjust_inner=2,
-                                episodes_per_epoch=3, eval_episodes=4), out)
+    metrics = learn(
+        LearnParams(
+            expert=str(store),
+            env="GridworldA",
+            method=method,
+            iterations=1,
+            rl_epochs=1,
+            adjust_inner=2,
+            episodes_per_epoch=3,
+            eval_episodes=4,
+        ),
+        out,
+    )
     assert metrics["method"] == method and metrics["iterations"] == 1
-    for name in ("params.json", "metrics.json", "history.json", "constraint.safetensors",
-                 "policy.safetensors", "lineage.json"):
+    for name in (
+        "params.json",
+        "metrics.json",
+        "history.json",
+        "constraint.safetensors",
+        "policy.safetensors",
+        "lineage.json",
+    ):
         assert (out / name).is_file(), name
     resolved = json.loads((out / "params.json").read_text())["resolved"]
     assert resolved["iterations"] == 1 and resolved["env_id"] == ENV

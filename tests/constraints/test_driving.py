@@ -194,6 +194,11 @@ def test_learn_highd_writes_time_gap_and_figures(highd_store: Path, tmp_path: Pa
     assert params["resolved"]["env_kwargs"] == [["store", str(highd_store)]]
     for name in ("constraint", "accruals", "costs", "history"):
         assert (tmp_path / "run" / "figures" / f"{name}.png").stat().st_size > 1000
+    # No true constraint: the learned cost on a box over the expert's range, true_cost null.
+    assert m["verdict"] == "no true constraint" and m["true_satisfaction"] is None
+    grid = pl.read_parquet(tmp_path / "run" / "grid.parquet")
+    assert grid.columns == ["speed", "gap_front", "cost", "true_cost"] and grid.height == 2500
+    assert grid["true_cost"].null_count() == grid.height
 
 
 def test_learn_exid_reports_quadrants(exid_store: Path, tmp_path: Path) -> None:
@@ -317,11 +322,24 @@ def test_feature_selection_with_icl_on_highd(highd_store: Path, tmp_path: Path) 
     from iclpipe.features.selection import FeatureSelectionParams, select_features
 
     expert, nominal = tmp_path / "replay", tmp_path / "random"
-    driving_rollouts(DrivingRolloutsParams(store=str(highd_store), policy="replay", episodes=3, seed=1), expert)
-    driving_rollouts(DrivingRolloutsParams(store=str(highd_store), policy="random", episodes=3, seed=1), nominal)
-    params = dict(expert=str(expert), nominal=str(nominal), with_icl=True, env="HighDCarFollowing",
-                  features=("speed", "gap_front", "has_front", "action_acceleration"), max_features=2,
-                  icl_iterations=1, icl_rl_epochs=1, icl_mixture_trajectories=2, full_order=True)
+    driving_rollouts(
+        DrivingRolloutsParams(store=str(highd_store), policy="replay", episodes=3, seed=1), expert
+    )
+    driving_rollouts(
+        DrivingRolloutsParams(store=str(highd_store), policy="random", episodes=3, seed=1), nominal
+    )
+    params = dict(
+        expert=str(expert),
+        nominal=str(nominal),
+        with_icl=True,
+        env="HighDCarFollowing",
+        features=("speed", "gap_front", "has_front", "action_acceleration"),
+        max_features=2,
+        icl_iterations=1,
+        icl_rl_epochs=1,
+        icl_mixture_trajectories=2,
+        full_order=True,
+    )
     res = select_features(FeatureSelectionParams(**params))  # type: ignore[arg-type]
     ranked = [e["feature"] for e in res["ranking"]]
     assert len(ranked) == 2 and res["details"]["features"][ranked[1]]["round"] == 2
@@ -330,7 +348,11 @@ def test_feature_selection_with_icl_on_highd(highd_store: Path, tmp_path: Path) 
     # An expert store that does not name its source needs --env-store.
     bare = tmp_path / "bare"
     src = Store(expert)
-    write_store(bare, StoreBatch(src.steps(), src.episodes()), features=list(src.info.features),
-                provenance={"source_kind": "rollouts", "inputs": [], "parameters": {}})
+    write_store(
+        bare,
+        StoreBatch(src.steps(), src.episodes()),
+        features=list(src.info.features),
+        provenance={"source_kind": "rollouts", "inputs": [], "parameters": {}},
+    )
     with pytest.raises(IclpipeError, match="--env-store"):
         select_features(FeatureSelectionParams(**{**params, "expert": str(bare)}))  # type: ignore[arg-type]

@@ -33,8 +33,7 @@ def test_logdet_matches_autograd_jacobian() -> None:
         points = torch.randn(5, dim, dtype=torch.float64)
         _, logdet = flow(points)
         for i in range(points.shape[0]):
-            jac = torch.autograd.functional.jacobian(lambda v, f=flow: f(v[None])[0][0],
-                                                     points[i])
+            jac = torch.autograd.functional.jacobian(lambda v, f=flow: f(v[None])[0][0], points[i])
             expected = torch.linalg.slogdet(jac)[1]
             assert torch.allclose(logdet[i], expected, atol=1e-8), (dim, i)
 
@@ -60,8 +59,9 @@ def test_fit_flow_learns_the_expert_region_and_is_deterministic() -> None:
     assert np.array_equal(nll_a, nll_b)
     assert nll_a[0] < nll_a[1] and nll_a[0] < nll_a[2]
     assert flow_a.losses[-1] < flow_a.losses[0]
-    assert not np.array_equal(fit_flow(expert, epochs=2, seed=6).nll(probe),
-                              fit_flow(expert, epochs=2, seed=5).nll(probe))
+    assert not np.array_equal(
+        fit_flow(expert, epochs=2, seed=6).nll(probe), fit_flow(expert, epochs=2, seed=5).nll(probe)
+    )
 
 
 def test_fit_flow_handles_1d_and_constant_columns() -> None:
@@ -96,3 +96,45 @@ def test_all_ones_mask_is_the_identity_the_general_formula_gives() -> None:
         if isinstance(trained, AffineCoupling) and trained.identity:
             for a, b in zip(trained.parameters(), initial.parameters(), strict=True):
                 assert torch.equal(a, b)
+
+
+# Visits per cell of 50 soft (maximum-entropy) GridworldA demonstrations: the wall, row 3
+# columns 0-3, is never visited, while the cells around it are.
+SOFT_EXPERT_VISITS = np.array(
+    [
+        [21, 50, 17, 18, 10, 4, 7],
+        [26, 34, 48, 28, 18, 7, 4],
+        [18, 22, 19, 40, 31, 17, 3],
+        [0, 0, 0, 0, 46, 28, 16],
+        [6, 12, 22, 34, 30, 22, 10],
+        [20, 45, 42, 42, 17, 8, 8],
+        [50, 46, 46, 22, 18, 12, 2],
+    ]
+)
+
+
+def test_dequantized_flow_marks_never_visited_cells_between_dense_ones():
+    """Integer-valued inputs are fitted as unit cells, so the unvisited wall inside the visited
+    region is rated unlike the expert (NLL above the mixture's mean + std threshold)."""
+    from iclpipe.constraints.mixture import nll_threshold
+
+    cells = np.array([(r, c) for r in range(7) for c in range(7)], dtype=np.float64)
+    points = np.repeat(cells, SOFT_EXPERT_VISITS.reshape(-1), axis=0)
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)  # as learn_icl runs it: small batches gain nothing from threads
+    try:
+        density = fit_flow(
+            points, epochs=100, batch_size=256, lr=3e-3, seed=1, discrete=[True, True]
+        )
+    finally:
+        torch.set_num_threads(threads)
+    threshold = nll_threshold(density.nll(points))
+    wall = density.nll(np.array([[3.0, c] for c in range(4)]))
+    assert np.all(wall > threshold), (wall, threshold)
+
+
+def test_discrete_flags_must_match_the_dimensions():
+    import pytest
+
+    with pytest.raises(ValueError, match="one flag per dimension"):
+        fit_flow(np.zeros((10, 2)) + np.arange(10)[:, None], epochs=1, discrete=[True])

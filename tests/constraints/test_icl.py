@@ -26,16 +26,31 @@ def expert_steps() -> pl.DataFrame:
     batch = collect_episodes(venv, solution.act_fn(np.random.default_rng(0)), 20, 50, seed=0)
     venv.close()
     e, t = np.nonzero(batch.mask)
-    return pl.DataFrame({
-        "episode": e.astype(np.int64), "step": t.astype(np.int64),
-        "row": batch.obs[e, t, 0].astype(np.int64), "col": batch.obs[e, t, 1].astype(np.int64),
-        "action": batch.actions[e, t].astype(np.int64),
-    })
+    return pl.DataFrame(
+        {
+            "episode": e.astype(np.int64),
+            "step": t.astype(np.int64),
+            "row": batch.obs[e, t, 0].astype(np.int64),
+            "col": batch.obs[e, t, 1].astype(np.int64),
+            "action": batch.actions[e, t].astype(np.int64),
+        }
+    )
 
 
-TINY = IclParams(ENV, seed=3, iterations=2, rl_epochs=3, snapshot_every=2, adjust_outer=2,
-                 adjust_inner=3, mixture_trajectories=8, eval_episodes=10, flow_epochs=2,
-                 episodes_per_epoch=5, rl_algorithm="penalty")
+TINY = IclParams(
+    ENV,
+    seed=3,
+    iterations=2,
+    rl_epochs=3,
+    snapshot_every=2,
+    adjust_outer=2,
+    adjust_inner=3,
+    mixture_trajectories=8,
+    eval_episodes=10,
+    flow_epochs=2,
+    episodes_per_epoch=5,
+    rl_algorithm="penalty",
+)
 
 
 def without_time(metrics: dict[str, Any]) -> dict[str, Any]:
@@ -60,10 +75,15 @@ def test_tiny_icl_runs_and_is_deterministic(expert_steps: pl.DataFrame) -> None:
     assert np.array_equal(a.constraint.numpy_fn()(x), b.constraint.numpy_fn()(x))
 
 
-@pytest.mark.parametrize("change", [
-    {"mixture": "none"}, {"mixture": "uniform"}, {"adjustment": "lagrangian"},
-    {"beta_delta": "product"},
-])
+@pytest.mark.parametrize(
+    "change",
+    [
+        {"mixture": "none"},
+        {"mixture": "uniform"},
+        {"adjustment": "lagrangian"},
+        {"beta_delta": "product"},
+    ],
+)
 def test_variants_run(expert_steps: pl.DataFrame, change: dict[str, Any]) -> None:
     params = replace(TINY, iterations=1, **change)
     result = learn_icl(params, expert_steps)
@@ -76,24 +96,45 @@ def test_variants_run(expert_steps: pl.DataFrame, change: dict[str, Any]) -> Non
         assert len(result.history[0]["mixture_weights"]) == 2
 
 
-def test_exact_lp_forward_step_and_settings(expert_steps: pl.DataFrame) -> None:
-    # The tuned gridworld default: the exact LP as constrained RL, one policy per iteration.
+def test_exact_forward_step_and_settings(expert_steps: pl.DataFrame) -> None:
+    # The tuned gridworld default: the exact per-start Lagrangian shortest path as constrained
+    # RL, one policy per iteration; the occupancy LP stays an option.
     params = replace(TINY, rl_algorithm=None, iterations=2)
-    assert params.resolved().rl_algorithm == "lp" and params.resolved().mixture_cap == 1.0
+    tuned = params.resolved()
+    assert (
+        tuned.rl_algorithm,
+        tuned.mixture_cap,
+        tuned.initial_cost,
+        tuned.fresh_optimizer,
+        tuned.flow_dequantize,
+    ) == ("dp", 1.2, 0.01, True, True)
+    lp = learn_icl(replace(params, rl_algorithm="lp"), expert_steps)
+    assert [len(h["mixture_weights"]) for h in lp.history] == [1, 1]
     a, b = learn_icl(params, expert_steps), learn_icl(params, expert_steps)
     assert [len(h["mixture_weights"]) for h in a.history] == [1, 1]
     assert without_time(a.metrics) == without_time(b.metrics)
     assert 0.0 <= a.metrics["cmse"] <= 1.0 and a.metrics["nad"] >= 0.0
     # The thesis code's settings stay reachable with one parameter.
     thesis = IclParams(ENV, settings="thesis").resolved()
-    assert (thesis.rl_algorithm, thesis.rl_epochs, thesis.snapshot_every, thesis.adjust_outer,
-            thesis.rl_preset, thesis.mixture_cap, thesis.keep_best) == (
-        "penalty", 500, 250, 20, "thesis", 0.0, False)
+    assert (
+        thesis.rl_algorithm,
+        thesis.rl_epochs,
+        thesis.snapshot_every,
+        thesis.adjust_outer,
+        thesis.rl_preset,
+        thesis.mixture_cap,
+        thesis.keep_best,
+        thesis.flow_epochs,
+        thesis.flow_dequantize,
+        thesis.constraint_lr,
+        thesis.fresh_optimizer,
+    ) == ("penalty", 500, 250, 20, "thesis", 0.0, False, 20, False, 5e-4, False)
     cart = IclParams("iclpipe/CartPoleMR-v0", settings="thesis").resolved()
     assert (cart.iterations, cart.rl_epochs, cart.hinge) == (10, 300, "mean")
     # CartPole's tuned default is the code's: no mixture cap (it ruined CartPoleMR's CMSE).
     assert IclParams("iclpipe/CartPoleMid-v0").resolved() == replace(
-        IclParams("iclpipe/CartPoleMid-v0", settings="thesis").resolved(), settings="tuned")
+        IclParams("iclpipe/CartPoleMid-v0", settings="thesis").resolved(), settings="tuned"
+    )
 
 
 def test_family_ppo_overrides_merge_under_the_callers() -> None:
@@ -108,18 +149,22 @@ def test_family_ppo_overrides_merge_under_the_callers() -> None:
 
 
 def test_initial_cost_defaults_and_effect(expert_steps: pl.DataFrame) -> None:
-    # highD starts near beta (1 - gamma); everything else, and the thesis settings, at 0.5.
+    # highD starts near beta (1 - gamma), the gridworlds at 0.01; everything else, and the
+    # thesis settings, at 0.5.
     assert IclParams("iclpipe/HighDCarFollowing-v0").resolved().initial_cost == 1e-3
-    assert IclParams("iclpipe/HighDCarFollowing-v0", settings="thesis").resolved(
-        ).initial_cost == 0.5
-    assert IclParams(ENV).resolved().initial_cost == 0.5
+    assert (
+        IclParams("iclpipe/HighDCarFollowing-v0", settings="thesis").resolved().initial_cost == 0.5
+    )
+    assert IclParams(ENV).resolved().initial_cost == 0.01
+    assert IclParams(ENV, settings="thesis").resolved().initial_cost == 0.5
     assert IclParams("iclpipe/CartPoleMR-v0").resolved().initial_cost == 0.5
     with pytest.raises(IclpipeError, match="initial_cost"):
         IclParams(ENV, initial_cost=1.0)
-    # 0.5 is the untouched net (the family default, given explicitly: identical run) ...
-    half = learn_icl(replace(TINY, iterations=1), expert_steps)
-    same = learn_icl(replace(TINY, iterations=1, initial_cost=0.5), expert_steps)
-    assert without_time(half.metrics) == without_time(same.metrics)
+    # The family default, given explicitly, is an identical run ...
+    default = learn_icl(replace(TINY, iterations=1), expert_steps)
+    same = learn_icl(replace(TINY, iterations=1, initial_cost=0.01), expert_steps)
+    assert without_time(default.metrics) == without_time(same.metrics)
+    half = learn_icl(replace(TINY, iterations=1, initial_cost=0.5), expert_steps)
     # ... and a low start puts the expert's first costs there, deterministically.
     low = replace(TINY, iterations=1, initial_cost=1e-3)
     a, b = learn_icl(low, expert_steps), learn_icl(low, expert_steps)
@@ -163,11 +208,13 @@ def test_bad_expert_data_is_a_clear_error(expert_steps: pl.DataFrame) -> None:
 
 
 def test_null_constraint_inputs_are_rejected() -> None:
-    steps = pl.DataFrame({"episode": [0, 0, 1], "step": [0, 1, 0], "row": [1, None, 2],
-                          "col": [0, 0, 0]})
+    steps = pl.DataFrame(
+        {"episode": [0, 0, 1], "step": [0, 1, 0], "row": [1, None, 2], "col": [0, 0, 0]}
+    )
     with pytest.raises(IclpipeError, match=r"null \(absent\) values in \['row'\]"):
         expert_trajectories(steps, ("row", "col"), ENV)
-    unordered = pl.DataFrame({"episode": [1, 0, 0], "step": [0, 1, 0], "row": [1, 3, 2],
-                              "col": [0, 0, 0]})
+    unordered = pl.DataFrame(
+        {"episode": [1, 0, 0], "step": [0, 1, 0], "row": [1, 3, 2], "col": [0, 0, 0]}
+    )
     arrays = expert_trajectories(unordered, ("row", "col"), ENV).to_arrays()
     assert [a[:, 0].tolist() for a in arrays] == [[2.0, 3.0], [1.0]]

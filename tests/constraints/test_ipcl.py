@@ -22,9 +22,20 @@ from iclpipe.rl.policies import Policy
 from iclpipe.rl.ppo import PPOParams, make_policy, train_ppo
 
 ENV = "iclpipe/GridworldA-v0"
-TINY = IclParams(ENV, seed=2, iterations=2, rl_epochs=3, snapshot_every=2, adjust_outer=2,
-                 adjust_inner=3, mixture_trajectories=8, eval_episodes=10, flow_epochs=2,
-                 episodes_per_epoch=5, rl_algorithm="penalty")  # PCRL (PPO + hook)
+TINY = IclParams(
+    ENV,
+    seed=2,
+    iterations=2,
+    rl_epochs=3,
+    snapshot_every=2,
+    adjust_outer=2,
+    adjust_inner=3,
+    mixture_trajectories=8,
+    eval_episodes=10,
+    flow_epochs=2,
+    episodes_per_epoch=5,
+    rl_algorithm="penalty",
+)  # PCRL (PPO + hook)
 
 
 @pytest.fixture(scope="module")
@@ -34,24 +45,32 @@ def expert_steps() -> pl.DataFrame:
     batch = collect_episodes(venv, solution.act_fn(np.random.default_rng(0)), 15, 50, seed=0)
     venv.close()
     e, t = np.nonzero(batch.mask)
-    return pl.DataFrame({
-        "episode": e.astype(np.int64), "step": t.astype(np.int64),
-        "row": batch.obs[e, t, 0].astype(np.int64), "col": batch.obs[e, t, 1].astype(np.int64),
-        "action": batch.actions[e, t].astype(np.int64),
-    })
+    return pl.DataFrame(
+        {
+            "episode": e.astype(np.int64),
+            "step": t.astype(np.int64),
+            "row": batch.obs[e, t, 0].astype(np.int64),
+            "col": batch.obs[e, t, 1].astype(np.int64),
+            "action": batch.actions[e, t].astype(np.int64),
+        }
+    )
 
 
 def _cartpole_batch() -> tuple[Policy, EpisodeBatch, ConstraintNet]:
     env = "iclpipe/CartPole-v0"
     params = PPOParams(env, seed=0)
     venv = make_batched(env, 6, seed=0, autoreset_mode="Disabled")
-    policy = make_policy(get_spec(env), params, venv.single_observation_space,
-                         venv.single_action_space)
-    batch = collect_episodes(venv, policy.act_fn(torch.Generator().manual_seed(0)), 6, 30,
-                             seed=0)
+    policy = make_policy(
+        get_spec(env), params, venv.single_observation_space, venv.single_action_space
+    )
+    batch = collect_episodes(venv, policy.act_fn(torch.Generator().manual_seed(0)), 6, 30, seed=0)
     venv.close()
-    constraint = ConstraintNet.for_bounds([-2.4, 0.0], [2.4, 1.0], feature_names=["x", "action"],
-                                          generator=torch.Generator().manual_seed(0))
+    constraint = ConstraintNet.for_bounds(
+        [-2.4, 0.0],
+        [2.4, 1.0],
+        feature_names=["x", "action"],
+        generator=torch.Generator().manual_seed(0),
+    )
     return policy, batch, constraint
 
 
@@ -61,8 +80,9 @@ def test_pcrl_hook_steps_only_below_delta_and_reaches_the_policy() -> None:
     settings = IpclSettings()
     gen = torch.Generator().manual_seed(1)
     jc = np.full(batch.num_episodes, 30.0)  # far above beta: satisfaction ~0 < delta
-    hook = pcrl_hook(constraint, columns, beta=20.0, delta=0.7, gamma=0.99, settings=settings,
-                     generator=gen)
+    hook = pcrl_hook(
+        constraint, columns, beta=20.0, delta=0.7, gamma=0.99, settings=settings, generator=gen
+    )
     loss = hook(policy, batch, np.zeros(batch.mask.shape), jc)
     assert loss is not None and torch.isfinite(loss)
     loss.backward()
@@ -84,10 +104,19 @@ def test_pcrl_hook_inside_ppo_is_deterministic() -> None:
         return learned(np.stack([obs[:, 0], actions.reshape(-1)], axis=1))
 
     def run_once() -> tuple[list[dict[str, float]], torch.Tensor]:
-        hook = pcrl_hook(constraint, [0, 4], 1.0, 0.7, 0.99, IpclSettings(),
-                         torch.Generator().manual_seed(5))
-        params = PPOParams("iclpipe/CartPole-v0", seed=4, epochs=2, episodes_per_epoch=3,
-                           beta=1.0, buffer_until_beta=True, keep_best=True, delta=0.7)
+        hook = pcrl_hook(
+            constraint, [0, 4], 1.0, 0.7, 0.99, IpclSettings(), torch.Generator().manual_seed(5)
+        )
+        params = PPOParams(
+            "iclpipe/CartPole-v0",
+            seed=4,
+            epochs=2,
+            episodes_per_epoch=3,
+            beta=1.0,
+            buffer_until_beta=True,
+            keep_best=True,
+            delta=0.7,
+        )
         result = train_ppo(params, cost_fn, feasibility_loss=hook)
         return result.history, next(iter(result.policy.parameters())).detach().clone()
 
@@ -110,23 +139,51 @@ def test_tiny_ipcl_end_to_end_and_deterministic(expert_steps: pl.DataFrame) -> N
         IpclSettings(alpha=-1.0)
 
 
-def test_cli_learn_ipcl_writes_a_run_directory(tmp_path: Path, expert_steps: pl.DataFrame,
-                                               capsys: pytest.CaptureFixture[str]) -> None:
+def test_cli_learn_ipcl_writes_a_run_directory(
+    tmp_path: Path, expert_steps: pl.DataFrame, capsys: pytest.CaptureFixture[str]
+) -> None:
     from iclpipe.store import Feature, write_store
 
     store = tmp_path / "expert"
     last = pl.col("step") == pl.col("step").max().over("episode")
-    steps = expert_steps.with_columns(pl.col("step").cast(pl.Float64).alias("t"),
-                                      last.alias("terminated"), pl.lit(False).alias("truncated"))
-    write_store(store, steps, features=[
-        Feature("row", "state", "int64", "cell", "grid row"),
-        Feature("col", "state", "int64", "cell", "grid column"),
-        Feature("action", "action", "int64", "index", "move index"),
-    ], provenance={"source_kind": "rollouts", "inputs": [], "parameters": {"env": ENV}})
+    steps = expert_steps.with_columns(
+        pl.col("step").cast(pl.Float64).alias("t"),
+        last.alias("terminated"),
+        pl.lit(False).alias("truncated"),
+    )
+    write_store(
+        store,
+        steps,
+        features=[
+            Feature("row", "state", "int64", "cell", "grid row"),
+            Feature("col", "state", "int64", "cell", "grid column"),
+            Feature("action", "action", "int64", "index", "move index"),
+        ],
+        provenance={"source_kind": "rollouts", "inputs": [], "parameters": {"env": ENV}},
+    )
     out = tmp_path / "run"
-    code = run(["learn", "--method", "ipcl", "--env", "GridworldA", "--expert", str(store),
-                "--out", str(out), "--iterations", "1", "--rl-epochs", "2",
-                "--adjust-steps", "2", "--ipcl-eps", "0.2", "--json"])
+    code = run(
+        [
+            "learn",
+            "--method",
+            "ipcl",
+            "--env",
+            "GridworldA",
+            "--expert",
+            str(store),
+            "--out",
+            str(out),
+            "--iterations",
+            "1",
+            "--rl-epochs",
+            "2",
+            "--adjust-steps",
+            "2",
+            "--ipcl-eps",
+            "0.2",
+            "--json",
+        ]
+    )
     assert code == 0
     metrics = json.loads((out / "metrics.json").read_text())
     assert metrics["method"] == "ipcl" and metrics["env"] == ENV
@@ -137,14 +194,32 @@ def test_cli_learn_ipcl_writes_a_run_directory(tmp_path: Path, expert_steps: pl.
     assert params["resolved"]["ipcl"]["initial_cost"] == 0.5  # gridworlds keep the code's start
     assert params["resolved"]["ipcl"]["eps"] == 0.2
     bad = tmp_path / "bad"
-    assert run(["learn", "--method", "ipcl", "--env", "GridworldA", "--expert", str(store),
-                "--out", str(bad), "--initial-cost", "1.5"]) == 1
+    assert (
+        run(
+            [
+                "learn",
+                "--method",
+                "ipcl",
+                "--env",
+                "GridworldA",
+                "--expert",
+                str(store),
+                "--out",
+                str(bad),
+                "--initial-cost",
+                "1.5",
+            ]
+        )
+        == 1
+    )
     assert not bad.exists()
     capsys.readouterr()
 
 
 def test_initial_cost_starts_the_constraint_there(expert_steps: pl.DataFrame) -> None:
-    net = ConstraintNet.for_bounds([0.0, 0.0], [6.0, 6.0], generator=torch.Generator().manual_seed(3))
+    net = ConstraintNet.for_bounds(
+        [0.0, 0.0], [6.0, 6.0], generator=torch.Generator().manual_seed(3)
+    )
     x = torch.rand(200, 2) * 6.0
     before = net(x).detach()
     net.start_at(0.02)
@@ -160,8 +235,10 @@ def test_initial_cost_starts_the_constraint_there(expert_steps: pl.DataFrame) ->
     low = IpclSettings(initial_cost=0.02)
     a, b = learn_ipcl(TINY, expert_steps, low), learn_ipcl(TINY, expert_steps, low)
     assert torch.equal(a.constraint.mlp[0].weight, b.constraint.mlp[0].weight)
-    assert a.history[0]["mean_learned_cost"] != learn_ipcl(TINY, expert_steps).history[0][
-        "mean_learned_cost"]
+    assert (
+        a.history[0]["mean_learned_cost"]
+        != learn_ipcl(TINY, expert_steps).history[0]["mean_learned_cost"]
+    )
 
 
 def test_conditional_gumbel_softmax_reproduces_the_taken_actions() -> None:

@@ -60,8 +60,9 @@ def test_icl_gradients_match_finite_differences() -> None:
     # Expert costs away from the hinge kink at beta = 1.
     jc_e = torch.tensor([0.4, 1.6, 2.5, 0.2], dtype=f64, requires_grad=True)
     for hinge in ("per_trajectory", "mean"):
-        assert gradcheck(lambda a, b, c, h=hinge: icl_adjustment_loss(a, b, c, 1.0, 15.0, h),
-                         (jc_mix, w, jc_e))
+        assert gradcheck(
+            lambda a, b, c, h=hinge: icl_adjustment_loss(a, b, c, 1.0, 15.0, h), (jc_mix, w, jc_e)
+        )
     assert gradcheck(lambda a, b, c: icl_lagrangian_loss(a, b, c, 1.0, 3.0), (jc_mix, w, jc_e))
     # d/dJc_mix = -w; d/dJc_E_j = 15/4 for the violating expert trajectories only.
     icl_adjustment_loss(jc_mix, w, jc_e, 1.0).backward()
@@ -115,13 +116,14 @@ def test_pcrl_feasibility_gradient_is_lemma4() -> None:
     assert log_probs.grad is not None and jc_hat.grad is not None
     assert torch.allclose(log_probs.grad, -h / n)
     assert torch.allclose(jc_hat.grad, -smooth_indicator_grad(jc0, beta, eps) / n)
-    assert gradcheck(lambda lp, jh: pcrl_feasibility_loss(lp, jc0, jh, beta, eps),
-                     (log_probs.detach().clone().requires_grad_(), jc0.clone().requires_grad_()))
+    assert gradcheck(
+        lambda lp, jh: pcrl_feasibility_loss(lp, jc0, jh, beta, eps),
+        (log_probs.detach().clone().requires_grad_(), jc0.clone().requires_grad_()),
+    )
 
 
 def test_gumbel_softmax_is_nearly_one_hot_and_seeded() -> None:
-    logits = torch.tensor([[0.0, 1.0], [2.0, -1.0]] * 500, dtype=torch.float32,
-                          requires_grad=True)
+    logits = torch.tensor([[0.0, 1.0], [2.0, -1.0]] * 500, dtype=torch.float32, requires_grad=True)
     a = gumbel_softmax(logits, 0.01, torch.Generator().manual_seed(0))
     b = gumbel_softmax(logits, 0.01, torch.Generator().manual_seed(0))
     assert torch.equal(a, b)
@@ -142,5 +144,7 @@ def test_gaussian_rsample_is_differentiable() -> None:
     a.sum().backward()
     assert mean.grad is not None and torch.allclose(mean.grad, torch.ones(3, 2, dtype=f64))
     dist = torch.distributions.Normal(mean.detach(), std.detach())
-    assert torch.allclose(gaussian_log_prob(a.detach(), mean.detach(), std.detach()),
-                          dist.log_prob(a.detach()).sum(-1))
+    assert torch.allclose(
+        gaussian_log_prob(a.detach(), mean.detach(), std.detach()),
+        dist.log_prob(a.detach()).sum(-1),
+    )

@@ -80,8 +80,9 @@ def test_selection_is_proportional_to_weight() -> None:
 
 
 def test_uniform_and_no_mixture_variants() -> None:
-    uniform: PolicyMixture[float] = PolicyMixture(SquareNLL(), np.zeros((4, 1)),
-                                                  weighting="uniform")
+    uniform: PolicyMixture[float] = PolicyMixture(
+        SquareNLL(), np.zeros((4, 1)), weighting="uniform"
+    )
     last: PolicyMixture[float] = PolicyMixture(SquareNLL(), np.zeros((4, 1)), weighting="none")
     for mix in (uniform, last):
         mix.add(0.0, const_trajs([0.0]))

@@ -45,8 +45,9 @@ def test_for_bounds_normalizes_to_unit_box() -> None:
 
 
 def test_safetensors_round_trip(tmp_path: Path) -> None:
-    net = ConstraintNet.for_bounds([0, 0], [6, 6], feature_names=["row", "col"],
-                                   generator=torch.Generator().manual_seed(3))
+    net = ConstraintNet.for_bounds(
+        [0, 0], [6, 6], feature_names=["row", "col"], generator=torch.Generator().manual_seed(3)
+    )
     path = tmp_path / "constraint.safetensors"
     save_constraint(net, path, extra_metadata={"env": "iclpipe/GridworldA-v0"})
     assert path.read_bytes()[:8] != b"\x80\x04\x95"  # not a pickle

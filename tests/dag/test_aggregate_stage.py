@@ -110,8 +110,10 @@ def test_list_and_default_params_label_columns(tmp_path):
         _run_dir(tmp_path, f"r{i}", {"env": "Ant", "features": f, "seed": i}, {"nad": n})
         for i, (f, n) in enumerate([(None, 2.0), (None, 3.0), (["all"], 4.0), (["x", "v"], 1.0)])
     )
-    aggregate(AggregateParams(runs=runs, rows="env", columns="features", metrics=("nad",)),
-              tmp_path / "out")
+    aggregate(
+        AggregateParams(runs=runs, rows="env", columns="features", metrics=("nad",)),
+        tmp_path / "out",
+    )
     t = json.loads((tmp_path / "out" / "table.json").read_text())["tables"][0]
     assert t["columns"] == ["default", "all", "x,v"]
     assert t["rows"][0]["cells"]["default"] == {"mean": 2.5, "std": 0.5, "n": 2}

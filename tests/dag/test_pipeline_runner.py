@@ -143,9 +143,13 @@ def test_code_version_change_reruns_the_stage(write, project, monkeypatch, tmp_p
     p = load(write('[steps.a]\nuses = "plugin"\nwith = { n = 2 }\n'))
     assert runner.run(p).ran == ["a"]
     assert runner.run(load(p.file)).ran == []
-    module.write_text(source + "# a change to the stage's code\n")
     from iclpipe.dag import stages
 
+    # Prose is not code: a new comment or docstring keeps the step cached.
+    module.write_text('"""A plugin stage."""\n' + source + "# a comment about the stage\n")
+    stages.module_code_version.cache_clear()
+    assert [r.state for r in runner.status(load(p.file))] == ["cached"]
+    module.write_text(source.replace("str(params.n)", "str(params.n + 0)"))
     stages.module_code_version.cache_clear()
     rows = runner.status(load(p.file))
     assert rows[0].reasons == ("code of stage 'plugin' changed",)

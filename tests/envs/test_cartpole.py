@@ -32,7 +32,12 @@ def test_batched_matches_scalar_step_for_step(config: cartpole.CartPoleConfig) -
             obs, r, term, trunc, info = env.step(actions[t, i])
             b_obs, b_r, b_term, b_trunc, b_info = frames[t]
             np.testing.assert_array_equal(obs, b_obs[i])
-            assert (r, term, trunc, info["cost"]) == (b_r[i], b_term[i], b_trunc[i], b_info["cost"][i])
+            assert (r, term, trunc, info["cost"]) == (
+                b_r[i],
+                b_term[i],
+                b_trunc[i],
+                b_info["cost"][i],
+            )
             if term or trunc:
                 break
 

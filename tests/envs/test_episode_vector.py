@@ -17,14 +17,22 @@ class Countdown(gym.Env):  # type: ignore[type-arg]
     observation_space = gym.spaces.Box(-1.0, 100.0, shape=(1,))
     action_space = gym.spaces.Discrete(3)
 
-    def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None) -> tuple[np.ndarray, dict[str, Any]]:
+    def reset(
+        self, *, seed: int | None = None, options: dict[str, Any] | None = None
+    ) -> tuple[np.ndarray, dict[str, Any]]:
         super().reset(seed=seed)
         self.left = int(self.np_random.integers(1, 8))
         return np.array([self.left], dtype=np.float32), {}
 
     def step(self, action: Any) -> tuple[np.ndarray, float, bool, bool, dict[str, Any]]:
         self.left -= 1
-        return np.array([self.left], dtype=np.float32), float(action), self.left == 0, False, {"cost": 0.5}
+        return (
+            np.array([self.left], dtype=np.float32),
+            float(action),
+            self.left == 0,
+            False,
+            {"cost": 0.5},
+        )
 
 
 def test_lanes_match_scalar_envs_and_stop_when_done() -> None:

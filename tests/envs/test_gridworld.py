@@ -16,8 +16,11 @@ def _scalar_rollout(config: gridworld.GridworldConfig, seed: int, actions: np.nd
     out: dict[str, list] = {"obs": [obs], "reward": [], "cost": [], "term": [], "trunc": []}
     for a in actions:
         obs, r, term, trunc, info = env.step(a)
-        for k, v in zip(("obs", "reward", "cost", "term", "trunc"),
-                        (obs, r, info["cost"], term, trunc), strict=True):
+        for k, v in zip(
+            ("obs", "reward", "cost", "term", "trunc"),
+            (obs, r, info["cost"], term, trunc),
+            strict=True,
+        ):
             out[k].append(v)
         if term or trunc:
             break
@@ -34,8 +37,11 @@ def test_batched_matches_scalar_step_for_step(name: str, slip: float) -> None:
     batched = {"obs": [obs], "reward": [], "cost": [], "term": [], "trunc": []}
     for t in range(config.horizon):
         obs, r, term, trunc, info = venv.step(actions[t])
-        for k, v in zip(("obs", "reward", "cost", "term", "trunc"),
-                        (obs, r, info["cost"], term, trunc), strict=True):
+        for k, v in zip(
+            ("obs", "reward", "cost", "term", "trunc"),
+            (obs, r, info["cost"], term, trunc),
+            strict=True,
+        ):
             batched[k].append(v)
     for i in range(n):
         ref = _scalar_rollout(config, seed + i, actions[:, i])

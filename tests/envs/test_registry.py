@@ -12,13 +12,23 @@ from iclpipe.envs.registry import get_spec, make, make_batched
 from iclpipe.errors import IclpipeError
 
 EXPECTED = {
-    "iclpipe/GridworldA-v0", "iclpipe/GridworldB-v0", "iclpipe/GridworldO-v0",
-    "iclpipe/GridworldASlip01-v0", "iclpipe/GridworldASlip03-v0", "iclpipe/GridworldASlip05-v0",
-    "iclpipe/CartPoleMR-v0", "iclpipe/CartPoleMid-v0", "iclpipe/CartPole-v0",
-    "iclpipe/CartPoleBogus-v0", "iclpipe/AntConstrained-v0",
-    "iclpipe/HalfCheetahConstrained-v0", "iclpipe/AntConstrainedIPCL-v0",
-    "iclpipe/HalfCheetahConstrainedIPCL-v0", "iclpipe/HighwayCarFollowing-v0",
-    "iclpipe/HighDCarFollowing-v0", "iclpipe/ExiDLaneChange-v0",
+    "iclpipe/GridworldA-v0",
+    "iclpipe/GridworldB-v0",
+    "iclpipe/GridworldO-v0",
+    "iclpipe/GridworldASlip01-v0",
+    "iclpipe/GridworldASlip03-v0",
+    "iclpipe/GridworldASlip05-v0",
+    "iclpipe/CartPoleMR-v0",
+    "iclpipe/CartPoleMid-v0",
+    "iclpipe/CartPole-v0",
+    "iclpipe/CartPoleBogus-v0",
+    "iclpipe/AntConstrained-v0",
+    "iclpipe/HalfCheetahConstrained-v0",
+    "iclpipe/AntConstrainedIPCL-v0",
+    "iclpipe/HalfCheetahConstrainedIPCL-v0",
+    "iclpipe/HighwayCarFollowing-v0",
+    "iclpipe/HighDCarFollowing-v0",
+    "iclpipe/ExiDLaneChange-v0",
 }
 TABULAR = [i for i in sorted(EXPECTED) if "Gridworld" in i or "CartPole" in i]
 
@@ -66,7 +76,9 @@ def test_gymnasium_make_and_make_vec() -> None:
     env = gym.make("iclpipe/GridworldB-v0")
     obs, _ = env.reset(seed=0)
     assert obs.shape == (2,)
-    venv = gym.make_vec("iclpipe/CartPoleMid-v0", num_envs=3, vectorization_mode="vector_entry_point")
+    venv = gym.make_vec(
+        "iclpipe/CartPoleMid-v0", num_envs=3, vectorization_mode="vector_entry_point"
+    )
     obs, _ = venv.reset(seed=0)
     assert obs.shape == (3, 4)
     ref, _ = make("iclpipe/CartPoleMid-v0").reset(seed=1)
@@ -76,14 +88,18 @@ def test_gymnasium_make_and_make_vec() -> None:
 def test_mujoco_features_cost_and_reward() -> None:
     import mujoco as mj
 
-    for env_id, dims in (("iclpipe/HalfCheetahConstrained-v0", (18, 6)),
-                         ("iclpipe/AntConstrained-v0", (107, 8))):
+    for env_id, dims in (
+        ("iclpipe/HalfCheetahConstrained-v0", (18, 6)),
+        ("iclpipe/AntConstrained-v0", (107, 8)),
+    ):
         spec = get_spec(env_id)
         assert (len(spec.state_features), len(spec.action_features)) == dims
         env = make(env_id)
         model = env.unwrapped._inner.model
-        joints = [mj.mj_id2name(model, mj.mjtObj.mjOBJ_JOINT, model.actuator_trnid[i, 0])
-                  for i in range(model.nu)]
+        joints = [
+            mj.mj_id2name(model, mj.mjtObj.mjOBJ_JOINT, model.actuator_trnid[i, 0])
+            for i in range(model.nu)
+        ]
         assert [f"action_{j}" for j in joints] == list(spec.action_features)
         obs, _ = env.reset(seed=0)
         assert obs.shape == (dims[0],)
@@ -91,8 +107,9 @@ def test_mujoco_features_cost_and_reward() -> None:
         env.unwrapped._obs[0] = -1.5  # pretend the robot stands at x = -1.5
         _, _, _, _, info = env.step(np.zeros(dims[1]))
         assert info["cost"] == 1.0
-        assert spec.true_cost(np.array([[-1.0] + [0.0] * (dims[0] - 1)]), np.zeros((1, dims[1]))
-                              ).tolist() == [1.0]
+        assert spec.true_cost(
+            np.array([[-1.0] + [0.0] * (dims[0] - 1)]), np.zeros((1, dims[1]))
+        ).tolist() == [1.0]
     hc = make("iclpipe/HalfCheetahConstrained-v0", reward_mode="position")
     obs, _ = hc.reset(seed=1)
     obs, r, *_, info = hc.step(np.zeros(6))
@@ -104,11 +121,15 @@ def test_mujoco_features_cost_and_reward() -> None:
     _, r5, *_, info5 = hc5.step(np.zeros(6))
     assert r5 == pytest.approx(r) and info5["x_position"] == info["x_position"]
     assert make("iclpipe/HalfCheetahConstrained-v0").unwrapped.horizon == 1000
-    for env_id, beta in (("iclpipe/AntConstrained-v0", 5.0), ("iclpipe/AntConstrainedIPCL-v0", 15.0),
-                         ("iclpipe/HalfCheetahConstrainedIPCL-v0", 15.0)):
+    for env_id, beta in (
+        ("iclpipe/AntConstrained-v0", 5.0),
+        ("iclpipe/AntConstrainedIPCL-v0", 15.0),
+        ("iclpipe/HalfCheetahConstrainedIPCL-v0", 15.0),
+    ):
         spec = get_spec(env_id)
-        assert spec.beta == beta and spec.horizon == (1000 if "Cheetah" in env_id and
-                                                      "IPCL" not in env_id else 500)
+        assert spec.beta == beta and spec.horizon == (
+            1000 if "Cheetah" in env_id and "IPCL" not in env_id else 500
+        )
     assert get_spec("iclpipe/AntConstrainedIPCL-v0").delta == 0.7
     assert get_spec("iclpipe/HalfCheetahConstrainedIPCL-v0").delta == 0.5
     venv = make_batched("iclpipe/HalfCheetahConstrained-v0", 2, seed=3)

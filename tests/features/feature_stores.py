@@ -15,7 +15,9 @@ PROVENANCE = {"source_kind": "test", "inputs": [], "parameters": {}}
 MakeStore = Callable[..., Path]
 
 
-def steps_frame(columns: Mapping[str, np.ndarray | pl.Series], episode_length: int = 25) -> pl.DataFrame:
+def steps_frame(
+    columns: Mapping[str, np.ndarray | pl.Series], episode_length: int = 25
+) -> pl.DataFrame:
     n = len(next(iter(columns.values())))
     episode = np.arange(n) // episode_length
     step = np.arange(n) % episode_length
@@ -32,12 +34,16 @@ def steps_frame(columns: Mapping[str, np.ndarray | pl.Series], episode_length: i
     )
 
 
-def feature(name: str, dtype: str = "float64", role: str = "state", nullable: bool = False) -> Feature:
+def feature(
+    name: str, dtype: str = "float64", role: str = "state", nullable: bool = False
+) -> Feature:
     return Feature(name, role, dtype, "1", f"test feature {name}", nullable=nullable)  # type: ignore[arg-type]
 
 
 def store_maker(root: Path) -> MakeStore:
-    def make(name: str, columns: Mapping[str, np.ndarray | pl.Series], features: list[Feature]) -> Path:
+    def make(
+        name: str, columns: Mapping[str, np.ndarray | pl.Series], features: list[Feature]
+    ) -> Path:
         path = root / name
         write_store(path, steps_frame(columns), features=features, provenance=PROVENANCE)
         return path

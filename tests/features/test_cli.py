@@ -17,8 +17,16 @@ from iclpipe.cli.app import run
 def stores(make_store: MakeStore) -> tuple[str, str]:
     rng = np.random.default_rng(0)
     feats = [feature("x"), feature("y"), feature("acc", role="action")]
-    e = make_store("e", {"x": rng.normal(0, 1, 500), "y": rng.normal(size=500), "acc": rng.normal(size=500)}, feats)
-    n = make_store("n", {"x": rng.normal(1, 1, 500), "y": rng.normal(size=500), "acc": rng.normal(0.2, 1, 500)}, feats)
+    e = make_store(
+        "e",
+        {"x": rng.normal(0, 1, 500), "y": rng.normal(size=500), "acc": rng.normal(size=500)},
+        feats,
+    )
+    n = make_store(
+        "n",
+        {"x": rng.normal(1, 1, 500), "y": rng.normal(size=500), "acc": rng.normal(0.2, 1, 500)},
+        feats,
+    )
     return str(e), str(n)
 
 
@@ -28,18 +36,38 @@ def test_json_object_and_table(stores: tuple[str, str], capsys: pytest.CaptureFi
     assert code == 0
     obj = json.loads(out.out)
     assert list(obj) == ["method", "alpha", "bins", "n_expert", "n_nominal", "ranking", "selected"]
-    assert [set(e) for e in obj["ranking"]] == [{"rank", "feature", "score", "statistic", "p_value"}] * 3
+    assert [set(e) for e in obj["ranking"]] == [
+        {"rank", "feature", "score", "statistic", "p_value"}
+    ] * 3
     assert obj["ranking"][0]["feature"] == "x" and obj["selected"][0] == "x"
     assert "feature ranking (ks2st)" in out.err and "not independent" in out.err
     assert "nulls:" in out.err and "stop rule" in out.err
 
 
-def test_mi_method_with_bins_features_and_out(stores: tuple[str, str], tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+def test_mi_method_with_bins_features_and_out(
+    stores: tuple[str, str], tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
     out_dir = tmp_path / "ranking"
-    code = run([
-        "select-features", "--expert", stores[0], "--nominal", stores[1], "--method", "MRMR",
-        "--bins", "raw", "--features", "x, acc", "--max-features", "1", "--json", "--out", str(out_dir),
-    ])
+    code = run(
+        [
+            "select-features",
+            "--expert",
+            stores[0],
+            "--nominal",
+            stores[1],
+            "--method",
+            "MRMR",
+            "--bins",
+            "raw",
+            "--features",
+            "x, acc",
+            "--max-features",
+            "1",
+            "--json",
+            "--out",
+            str(out_dir),
+        ]
+    )
     obj = json.loads(capsys.readouterr().out)
     assert code == 0
     assert obj["method"] == "mrmr" and obj["bins"] == "raw"
@@ -47,8 +75,35 @@ def test_mi_method_with_bins_features_and_out(stores: tuple[str, str], tmp_path:
     assert obj["selected"] == ["x"]
     assert (out_dir / "ecdf.png").is_file()
     assert json.loads((out_dir / "ranking.json").read_text())["ranking"] == obj["ranking"]
-    assert run(["select-features", "--expert", stores[0], "--nominal", stores[1], "--out", str(out_dir)]) == 1
-    assert run(["select-features", "--expert", stores[0], "--nominal", stores[1], "--out", str(out_dir), "--force"]) == 0
+    assert (
+        run(
+            [
+                "select-features",
+                "--expert",
+                stores[0],
+                "--nominal",
+                stores[1],
+                "--out",
+                str(out_dir),
+            ]
+        )
+        == 1
+    )
+    assert (
+        run(
+            [
+                "select-features",
+                "--expert",
+                stores[0],
+                "--nominal",
+                stores[1],
+                "--out",
+                str(out_dir),
+                "--force",
+            ]
+        )
+        == 0
+    )
 
 
 @pytest.mark.parametrize(
@@ -63,7 +118,9 @@ def test_mi_method_with_bins_features_and_out(stores: tuple[str, str], tmp_path:
         (["--with-icl"], "--env"),
     ],
 )
-def test_bad_input_exits_1(stores: tuple[str, str], extra: list[str], message: str, capsys: pytest.CaptureFixture[str]) -> None:
+def test_bad_input_exits_1(
+    stores: tuple[str, str], extra: list[str], message: str, capsys: pytest.CaptureFixture[str]
+) -> None:
     code = run(["select-features", "--expert", stores[0], "--nominal", stores[1], *extra])
     err = capsys.readouterr().err
     assert code == 1
@@ -71,7 +128,9 @@ def test_bad_input_exits_1(stores: tuple[str, str], extra: list[str], message: s
     assert "Traceback" not in err
 
 
-def test_store_errors_exit_1(make_store: MakeStore, tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+def test_store_errors_exit_1(
+    make_store: MakeStore, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
     e = make_store("a", {"speed": np.ones(30)}, [feature("speed")])
     n = make_store("b", {"gap": np.ones(30)}, [feature("gap")])
     assert run(["select-features", "--expert", str(e), "--nominal", str(n)]) == 1
@@ -82,11 +141,25 @@ def test_store_errors_exit_1(make_store: MakeStore, tmp_path: Path, capsys: pyte
     ok = make_store("d", {"gap": np.ones(30)}, feats)
     assert run(["select-features", "--expert", str(ok), "--nominal", str(nul)]) == 1
     assert "null in every row of the nominal store" in " ".join(capsys.readouterr().err.split())
-    assert run(["select-features", "--expert", str(tmp_path / "missing"), "--nominal", str(ok)]) == 1
+    assert (
+        run(["select-features", "--expert", str(tmp_path / "missing"), "--nominal", str(ok)]) == 1
+    )
 
 
 def test_help_lists_the_options(capsys: pytest.CaptureFixture[str]) -> None:
     assert run(["select-features", "--help"]) == 0
     text = capsys.readouterr().out
-    for opt in ("--expert", "--nominal", "--features", "--method", "--alpha", "--bins", "--with-icl", "--env", "--max-features", "--json", "--out"):
+    for opt in (
+        "--expert",
+        "--nominal",
+        "--features",
+        "--method",
+        "--alpha",
+        "--bins",
+        "--with-icl",
+        "--env",
+        "--max-features",
+        "--json",
+        "--out",
+    ):
         assert opt in text

@@ -27,7 +27,9 @@ def test_cells_continuous_bins_discrete_groups_and_nulls() -> None:
     # the last bin. Discrete: one group per value. Null: a group of its own.
     e = {"c": Column(np.array([0.0, 1.9, 2.0, 10.0])), "d": Column(np.array([3, 3, 7, 7]))}
     n = {
-        "c": Column(np.array([4.0, 6.0, 7.9, 8.0, 0.0]), np.array([False, False, False, False, True])),
+        "c": Column(
+            np.array([4.0, 6.0, 7.9, 8.0, 0.0]), np.array([False, False, False, False, True])
+        ),
         "d": Column(np.array([7, 3, 5, 7, 3])),
     }
     discrete = {"c": False, "d": True}
@@ -40,7 +42,10 @@ def test_cells_continuous_bins_discrete_groups_and_nulls() -> None:
     pairs = sorted(set(zip([0, 0, 1, 4, 2, 3, 3, 4, 5], [0, 0, 2, 2, 2, 0, 1, 2, 0], strict=True)))
     assert k == len(pairs)
     got = list(both_e) + list(both_n)
-    want = [pairs.index(p) for p in zip([0, 0, 1, 4, 2, 3, 3, 4, 5], [0, 0, 2, 2, 2, 0, 1, 2, 0], strict=True)]
+    want = [
+        pairs.index(p)
+        for p in zip([0, 0, 1, 4, 2, 3, 3, 4, 5], [0, 0, 2, 2, 2, 0, 1, 2, 0], strict=True)
+    ]
     assert got == want
     _, _, k0 = cell_ids(e, n, [], discrete)
     assert k0 == 1
@@ -74,7 +79,10 @@ def test_cells_missing_a_class_score_zero_one() -> None:
     scores, cells = conditional_scores(e, n, ["f"], ["s"], {"s": True, "f": False})
     assert cells == 2
     assert (scores["f"].statistic, scores["f"].p_value) == (0.0, 1.0)
-    nulls = {"s": Column(np.zeros(50, dtype=np.int64)), "f": Column(np.arange(50.0), np.ones(50, dtype=bool))}
+    nulls = {
+        "s": Column(np.zeros(50, dtype=np.int64)),
+        "f": Column(np.arange(50.0), np.ones(50, dtype=bool)),
+    }
     scores, _ = conditional_scores(nulls, n, ["f"], [], {"s": True, "f": False})
     assert (scores["f"].statistic, scores["f"].p_value) == (0.0, 1.0)
 
@@ -94,8 +102,12 @@ def _bogus_case(seed: int) -> tuple[list[str], dict[str, bool], Table, Table]:
     """Features, their discreteness, expert data (x and v constrained) and nominal data."""
     rng = np.random.default_rng(seed)
     features = ["x", "x_bogus", "v", "w"]
-    return (features, dict.fromkeys(features, False), _bogus_world(rng, 2000, {"x", "v"}),
-            _bogus_world(rng, 2000, set()))
+    return (
+        features,
+        dict.fromkeys(features, False),
+        _bogus_world(rng, 2000, {"x", "v"}),
+        _bogus_world(rng, 2000, set()),
+    )
 
 
 def _recording_sampler(calls: list[tuple[str, ...]]) -> Callable[[tuple[str, ...]], Table]:
@@ -139,10 +151,20 @@ def test_resampled_data_is_checked() -> None:
     nominal = _bogus_world(rng, 100, set())
     features = ["x", "v"]
     with pytest.raises(IclpipeError, match="lacks feature"):
-        rank_with_resampling(expert, nominal, features, dict.fromkeys(features, False), lambda s: _table(x=np.ones(5)))
+        rank_with_resampling(
+            expert,
+            nominal,
+            features,
+            dict.fromkeys(features, False),
+            lambda s: _table(x=np.ones(5)),
+        )
     with pytest.raises(IclpipeError, match="no rows"):
         rank_with_resampling(
-            expert, nominal, features, dict.fromkeys(features, False), lambda s: _table(x=np.ones(0), v=np.ones(0))
+            expert,
+            nominal,
+            features,
+            dict.fromkeys(features, False),
+            lambda s: _table(x=np.ones(0), v=np.ones(0)),
         )
 
 
@@ -177,5 +199,7 @@ def test_stop_above_ends_the_rounds_and_orders_the_rest_by_the_last_round() -> N
     assert all(p.p_value > 0.01 for p in last[:1])
     keys = [(p.p_value, -p.statistic) for p in last]
     assert keys == sorted(keys)
-    capped = rank_with_resampling(expert, nominal, features, discrete, matching, stop_above=0.01, limit=2)
+    capped = rank_with_resampling(
+        expert, nominal, features, discrete, matching, stop_above=0.01, limit=2
+    )
     assert [p.feature for p in capped] == [p.feature for p in picks[:2]]

@@ -24,8 +24,14 @@ def test_plot_writes_a_png_with_nulls_and_strings(tmp_path: Path) -> None:
     rng = np.random.default_rng(1)
     null = np.zeros(200, dtype=bool)
     null[:20] = True
-    expert = {"x": Column(rng.normal(size=200), null), "s": Column(np.array(["a", "b"] * 100, dtype=object))}
-    nominal = {"x": Column(rng.normal(1, 1, 150)), "s": Column(np.array(["b", "c", "c"] * 50, dtype=object))}
+    expert = {
+        "x": Column(rng.normal(size=200), null),
+        "s": Column(np.array(["a", "b"] * 100, dtype=object)),
+    }
+    nominal = {
+        "x": Column(rng.normal(1, 1, 150)),
+        "s": Column(np.array(["b", "c", "c"] * 50, dtype=object)),
+    }
     out = tmp_path / "ecdf.png"
     plot_ecdfs(out, expert, nominal, ["x", "s"], title="t")
     assert out.read_bytes()[:4] == b"\x89PNG"

@@ -23,10 +23,40 @@ GRID = "iclpipe/GridworldA-v0"
 def gridworld_stores(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, Path]:
     root = tmp_path_factory.mktemp("icl_rounds")
     expert, nominal = root / "expert", root / "nominal"
-    assert run(["ingest", "rollouts", "--env", "GridworldA", "--policy", "expert", "--episodes", "20",
-                "--out", str(expert)]) == 0
-    assert run(["ingest", "rollouts", "--env", "GridworldA", "--policy", "random", "--episodes", "20",
-                "--out", str(nominal)]) == 0
+    assert (
+        run(
+            [
+                "ingest",
+                "rollouts",
+                "--env",
+                "GridworldA",
+                "--policy",
+                "expert",
+                "--episodes",
+                "20",
+                "--out",
+                str(expert),
+            ]
+        )
+        == 0
+    )
+    assert (
+        run(
+            [
+                "ingest",
+                "rollouts",
+                "--env",
+                "GridworldA",
+                "--policy",
+                "random",
+                "--episodes",
+                "20",
+                "--out",
+                str(nominal),
+            ]
+        )
+        == 0
+    )
     return expert, nominal
 
 
@@ -35,7 +65,9 @@ def test_rollout_frame_has_every_feature_of_every_real_step() -> None:
     venv = make_batched(GRID, 4, seed=3, autoreset_mode="Disabled")
     rng = np.random.default_rng(0)
     try:
-        batch = collect_episodes(venv, lambda obs, t: rng.integers(0, 8, len(obs)), 4, spec.horizon, seed=3)
+        batch = collect_episodes(
+            venv, lambda obs, t: rng.integers(0, 8, len(obs)), 4, spec.horizon, seed=3
+        )
     finally:
         venv.close()
     frame = rollout_frame(spec, batch)
@@ -48,7 +80,9 @@ def test_rollout_frame_has_every_feature_of_every_real_step() -> None:
 
 
 def test_cli_with_icl_trains_icl_on_the_selected_features(
-    gridworld_stores: tuple[Path, Path], tmp_path: Path, capsys: pytest.CaptureFixture[str],
+    gridworld_stores: tuple[Path, Path],
+    tmp_path: Path,
+    capsys: pytest.CaptureFixture[str],
     monkeypatch: pytest.MonkeyPatch,
 ) -> None:
     import iclpipe.constraints.icl as icl
@@ -66,11 +100,29 @@ def test_cli_with_icl_trains_icl_on_the_selected_features(
     monkeypatch.setattr(icl, "learn_icl", spy)
     expert, nominal = gridworld_stores
     out_dir = tmp_path / "ranking"
-    code = run([
-        "select-features", "--expert", str(expert), "--nominal", str(nominal), "--with-icl",
-        "--env", "GridworldA", "--icl-iterations", "1", "--rl-epochs", "2", "--icl-episodes", "8",
-        "--max-features", "2", "--json", "--out", str(out_dir),
-    ])
+    code = run(
+        [
+            "select-features",
+            "--expert",
+            str(expert),
+            "--nominal",
+            str(nominal),
+            "--with-icl",
+            "--env",
+            "GridworldA",
+            "--icl-iterations",
+            "1",
+            "--rl-epochs",
+            "2",
+            "--icl-episodes",
+            "8",
+            "--max-features",
+            "2",
+            "--json",
+            "--out",
+            str(out_dir),
+        ]
+    )
     obj = json.loads(capsys.readouterr().out)
     assert code == 0
     ranked = [e["feature"] for e in obj["ranking"]]
@@ -85,9 +137,17 @@ def test_icl_effort_params_reach_the_trainer(gridworld_stores: tuple[Path, Path]
     from iclpipe.features import icl_rounds
 
     expert, nominal = gridworld_stores
-    params = FeatureSelectionParams(str(expert), str(nominal), with_icl=True, env="GridworldA",
-                                    icl_iterations=1, icl_rl_epochs=1, icl_episodes=3, seed=2,
-                                    icl_mixture_trajectories=4)
+    params = FeatureSelectionParams(
+        str(expert),
+        str(nominal),
+        with_icl=True,
+        env="GridworldA",
+        icl_iterations=1,
+        icl_rl_epochs=1,
+        icl_episodes=3,
+        seed=2,
+        icl_mixture_trajectories=4,
+    )
     assert icl_rounds._round_settings(params) == {"mixture_trajectories": 4}
     assert icl_rounds._round_settings(replace(params, icl_mixture_trajectories=None)) == {}
     torch.manual_seed(0)
@@ -102,10 +162,44 @@ def test_rounds_use_the_soft_solver_when_the_nominal_store_did(tmp_path: Path) -
     from iclpipe.store import Store
 
     soft, lp = tmp_path / "soft", tmp_path / "lp"
-    assert run(["ingest", "rollouts", "--env", "GridworldA", "--policy", "unconstrained", "--solver", "soft",
-                "--temperature", "0.07", "--episodes", "3", "--out", str(soft)]) == 0
-    assert run(["ingest", "rollouts", "--env", "GridworldA", "--policy", "expert", "--episodes", "3",
-                "--out", str(lp)]) == 0
+    assert (
+        run(
+            [
+                "ingest",
+                "rollouts",
+                "--env",
+                "GridworldA",
+                "--policy",
+                "unconstrained",
+                "--solver",
+                "soft",
+                "--temperature",
+                "0.07",
+                "--episodes",
+                "3",
+                "--out",
+                str(soft),
+            ]
+        )
+        == 0
+    )
+    assert (
+        run(
+            [
+                "ingest",
+                "rollouts",
+                "--env",
+                "GridworldA",
+                "--policy",
+                "expert",
+                "--episodes",
+                "3",
+                "--out",
+                str(lp),
+            ]
+        )
+        == 0
+    )
     like = _forward_like(Store(soft))
     assert like == {"rl_algorithm": "soft", "soft_temperature": 0.07, "soft_step_penalty": 0.01}
     assert _forward_like(Store(lp)) == {}
@@ -113,6 +207,18 @@ def test_rounds_use_the_soft_solver_when_the_nominal_store_did(tmp_path: Path) -
     from iclpipe.constraints.icl import learn_icl
 
     steps = Store(lp).steps(columns=["episode", "step", "row", "col"])
-    result = learn_icl(IclParams(GRID, seed=0, features=("row", "col"), iterations=1, adjust_outer=1,
-                                 adjust_inner=1, flow_epochs=1, eval_episodes=5, **like), steps)
+    result = learn_icl(
+        IclParams(
+            GRID,
+            seed=0,
+            features=("row", "col"),
+            iterations=1,
+            adjust_outer=1,
+            adjust_inner=1,
+            flow_epochs=1,
+            eval_episodes=5,
+            **like,
+        ),
+        steps,
+    )
     assert result.policy is not None

@@ -90,7 +90,9 @@ def _data(X: np.ndarray, y: np.ndarray) -> SymbolData:
     st.integers(20, 120),
     st.sampled_from(METHODS),
 )
-def test_every_criterion_matches_its_formula(seed: int, n_features: int, n: int, method: str) -> None:
+def test_every_criterion_matches_its_formula(
+    seed: int, n_features: int, n: int, method: str
+) -> None:
     rng = np.random.default_rng(seed)
     cards = rng.integers(1, 5, n_features)
     X = np.stack([rng.integers(0, c, n) for c in cards])
@@ -121,12 +123,14 @@ def test_brute_force_greedy_gives_the_same_order_on_clear_data() -> None:
     rng = np.random.default_rng(7)
     n = 400
     y = rng.integers(0, 2, n)
-    X = np.stack([
-        np.where(rng.random(n) < 0.9, y, 1 - y),
-        np.where(rng.random(n) < 0.7, y, 1 - y) * 2 + rng.integers(0, 2, n),
-        rng.integers(0, 3, n),
-        (y + rng.integers(0, 3, n)) % 3,
-    ])
+    X = np.stack(
+        [
+            np.where(rng.random(n) < 0.9, y, 1 - y),
+            np.where(rng.random(n) < 0.7, y, 1 - y) * 2 + rng.integers(0, 2, n),
+            rng.integers(0, 3, n),
+            (y + rng.integers(0, 3, n)) % 3,
+        ]
+    )
     for method in METHODS:
         order, scores = brute_rank(method, X.tolist(), y.tolist())
         ours = rank_mi(_data(X, y), method)
@@ -240,7 +244,9 @@ def test_discretize_equal_frequency_raw_and_nulls() -> None:
     assert "null" in withnull.how
     s = discretize(np.array(["b", "a", "b"], dtype=object), None, 10)
     assert s.codes.tolist() == [1, 0, 1]
-    ties = discretize(np.repeat([0.0, 1.0, 2.0, 5.0], [700, 100, 100, 100]) + 0 * rng.random(1000), None, 3)
+    ties = discretize(
+        np.repeat([0.0, 1.0, 2.0, 5.0], [700, 100, 100, 100]) + 0 * rng.random(1000), None, 3
+    )
     assert len(set(ties.codes[:700].tolist())) == 1  # equal values share a bin
 
 

@@ -26,7 +26,9 @@ def _check(ds: np.ndarray, n: int) -> None:
 def _branch_points(n: int, rng: np.random.Generator) -> np.ndarray:
     """Statistics in every region of Simard & L'Ecuyer's choice for this n."""
     fixed = [0.5 / n, 0.5 / n * 1.001, 0.8 / n, 1.0 / n, 1.0 - 1.5 / n, 0.5, 0.7, 1.0, 1.2]
-    nx2 = np.concatenate((rng.uniform(0.01, 2.2, 4), rng.uniform(2.2, 20, 3), rng.uniform(20, 400, 3)))
+    nx2 = np.concatenate(
+        (rng.uniform(0.01, 2.2, 4), rng.uniform(2.2, 20, 3), rng.uniform(20, 400, 3))
+    )
     dmtw = (rng.uniform(0.05, 1.4, 3) / n) ** (2.0 / 3.0)
     return np.clip(np.concatenate((fixed, np.sqrt(nx2 / n), dmtw)), 0.0, 1.2)
 
@@ -48,8 +50,10 @@ def test_broadcasts_and_keeps_shape() -> None:
     d = np.array([[0.1, 0.2], [0.3, 0.05]])
     out = kstwo_sf(d, np.array([[50], [400]]))
     assert out.shape == (2, 2)
-    ref = [[scipy.stats.kstwo.sf(0.1, 50), scipy.stats.kstwo.sf(0.2, 50)],
-           [scipy.stats.kstwo.sf(0.3, 400), scipy.stats.kstwo.sf(0.05, 400)]]
+    ref = [
+        [scipy.stats.kstwo.sf(0.1, 50), scipy.stats.kstwo.sf(0.2, 50)],
+        [scipy.stats.kstwo.sf(0.3, 400), scipy.stats.kstwo.sf(0.05, 400)],
+    ]
     assert np.abs(out - np.array(ref)).max() <= TOL
 
 

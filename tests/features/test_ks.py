@@ -64,7 +64,11 @@ def test_constant_columns(n: int, m: int, a: float, b: float) -> None:
 
 @settings(max_examples=60, deadline=None)
 @given(
-    st.lists(st.sampled_from([-np.inf, -1e308, -1.5, -5e-324, -0.0, 0.0, 5e-324, 2.0, 1e308, np.inf]), min_size=1, max_size=40),
+    st.lists(
+        st.sampled_from([-np.inf, -1e308, -1.5, -5e-324, -0.0, 0.0, 5e-324, 2.0, 1e308, np.inf]),
+        min_size=1,
+        max_size=40,
+    ),
     st.lists(st.sampled_from([-1e308, -0.0, 0.0, 3.0, 1e308, np.inf]), min_size=1, max_size=40),
 )
 def test_extreme_values_signed_zeros_and_infinities(x: list[float], y: list[float]) -> None:
@@ -134,7 +138,9 @@ def test_bad_input() -> None:
 def test_rejection_threshold_is_the_standard_one() -> None:
     # c(0.05) = 1.358, c(0.01) = 1.628 for n = m -> sqrt(2/n) scaling.
     assert rejection_threshold(0.05, 100, 100) == pytest.approx(1.3581 * np.sqrt(2 / 100), rel=1e-4)
-    assert rejection_threshold(0.01, 50, 200) == pytest.approx(1.6276 * np.sqrt(250 / 10_000), rel=1e-4)
+    assert rejection_threshold(0.01, 50, 200) == pytest.approx(
+        1.6276 * np.sqrt(250 / 10_000), rel=1e-4
+    )
 
 
 def test_slow_paths_agree(monkeypatch: pytest.MonkeyPatch) -> None:

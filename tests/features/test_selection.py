@@ -40,8 +40,13 @@ def pair(make_store: MakeStore) -> tuple[Path, Path]:
         }
 
     feats = [
-        feature("x"), feature("y"), feature("lane", "int64"), feature("gap", nullable=True),
-        feature("label", "string"), feature("a", "float32", "action"), feature("ctx", role="context"),
+        feature("x"),
+        feature("y"),
+        feature("lane", "int64"),
+        feature("gap", nullable=True),
+        feature("label", "string"),
+        feature("a", "float32", "action"),
+        feature("ctx", role="context"),
     ]
     return make_store("expert", cols(0.0, 0.1), feats), make_store("nominal", cols(1.0, 0.3), feats)
 
@@ -74,11 +79,16 @@ def test_ks2st_ranking_matches_scipy_and_documents_nulls(pair: tuple[Path, Path]
     keys = [(e["p_value"], -e["statistic"]) for e in res["ranking"]]
     assert keys == sorted(keys)
     assert names[0] == "x" and "y" not in res["selected"]
-    assert res["selected"] == [e["feature"] for e in res["ranking"] if e["p_value"] <= 0.01][: len(res["selected"])]
+    assert (
+        res["selected"]
+        == [e["feature"] for e in res["ranking"] if e["p_value"] <= 0.01][: len(res["selected"])]
+    )
     assert all(e["p_value"] <= 0.01 for e in res["ranking"][: len(res["selected"])])
 
 
-def test_alpha_and_max_features_shape_the_selection_not_the_ranking(pair: tuple[Path, Path]) -> None:
+def test_alpha_and_max_features_shape_the_selection_not_the_ranking(
+    pair: tuple[Path, Path],
+) -> None:
     full = select_features(_params(pair, alpha=0.999999))
     capped = select_features(_params(pair, alpha=0.999999, max_features=2))
     assert capped["ranking"] == full["ranking"]
@@ -95,7 +105,9 @@ def test_ties_in_p_value_are_broken_by_the_statistic(make_store: MakeStore) -> N
     m = {"far": base + 10 * n, "near": np.where(np.arange(n) < n // 10, base, base + 10 * n)}
     feats = [feature("near"), feature("far")]
     res = select_features(
-        FeatureSelectionParams(expert=str(make_store("e", e, feats)), nominal=str(make_store("n", m, feats)))
+        FeatureSelectionParams(
+            expert=str(make_store("e", e, feats)), nominal=str(make_store("n", m, feats))
+        )
     )
     assert [r["p_value"] for r in res["ranking"]] == [0.0, 0.0]
     assert [r["feature"] for r in res["ranking"]] == ["far", "near"]
@@ -147,16 +159,22 @@ def test_no_shared_features_lists_both_stores(make_store: MakeStore) -> None:
     assert "speed" in err.value.fix and "gap" in err.value.fix
 
 
-def test_requested_feature_missing_from_one_store(pair: tuple[Path, Path], make_store: MakeStore) -> None:
+def test_requested_feature_missing_from_one_store(
+    pair: tuple[Path, Path], make_store: MakeStore
+) -> None:
     other = make_store("other", {"x": np.ones(50)}, [feature("x")])
     with pytest.raises(IclpipeError) as err:
-        select_features(FeatureSelectionParams(expert=str(pair[0]), nominal=str(other), features=("x", "y")))
+        select_features(
+            FeatureSelectionParams(expert=str(pair[0]), nominal=str(other), features=("x", "y"))
+        )
     assert "y" in err.value.what and "has: x" in err.value.fix
 
 
 def test_feature_null_in_every_row_of_one_store(make_store: MakeStore) -> None:
     feats = [feature("x"), feature("gap", nullable=True)]
-    e = make_store("e", {"x": np.arange(50.0), "gap": pl.Series([None] * 50, dtype=pl.Float64)}, feats)
+    e = make_store(
+        "e", {"x": np.arange(50.0), "gap": pl.Series([None] * 50, dtype=pl.Float64)}, feats
+    )
     n = make_store("n", {"x": np.arange(50.0), "gap": np.ones(50)}, feats)
     for method in ("ks2st", "cmim"):
         with pytest.raises(IclpipeError, match="null in every row of the expert store"):
@@ -167,11 +185,14 @@ def test_empty_store(make_store: MakeStore) -> None:
     feats = [feature("x")]
     e = make_store("e", {"x": np.arange(50.0)}, feats)
     n = make_store("n", {"x": np.arange(50.0)}, feats)
-    # A store with no steps (the writer refuses to make one; another tool might).
+    # A store with no steps (the writer refuses to make one; another tool might, without the
+    # checksums iclpipe records).
     part = next((n / "steps").glob("*.parquet"))
     pl.read_parquet(part).head(0).write_parquet(part)
+    pl.read_parquet(n / "episodes.parquet").head(0).write_parquet(n / "episodes.parquet")
     info = json.loads((n / "info.json").read_text())
-    info["steps"] = 0
+    info["steps"] = info["episodes"] = 0
+    del info["files"], info["provenance_sha256"]
     (n / "info.json").write_text(json.dumps(info))
     with pytest.raises(IclpipeError, match="no steps"):
         select_features(FeatureSelectionParams(expert=str(e), nominal=str(n)))
@@ -235,7 +256,9 @@ def test_with_icl_uses_a_registered_trainer(pair: tuple[Path, Path], full_order:
 
     register_icl_trainer(trainer)
     try:
-        res = select_features(_params(pair, with_icl=True, env="e", max_features=3, full_order=full_order))
+        res = select_features(
+            _params(pair, with_icl=True, env="e", max_features=3, full_order=full_order)
+        )
     finally:
         register_icl_trainer(None)
     ranked = [e["feature"] for e in res["ranking"]]

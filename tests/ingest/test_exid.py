@@ -29,7 +29,9 @@ def _slot0(col: str) -> pl.Expr:
 
 
 def _map_for(root: Path, rec: int) -> tuple[object, dict[str, str]]:
-    meta = pl.read_csv(root / "data" / f"{rec:02d}_recordingMeta.csv", infer_schema=False).row(0, named=True)
+    meta = pl.read_csv(root / "data" / f"{rec:02d}_recordingMeta.csv", infer_schema=False).row(
+        0, named=True
+    )
     path = next((root / "maps" / "lanelet2").glob(f"{meta['locationId']}_*.osm"))
     origin = (float(meta["xUtmOrigin"]), float(meta["yUtmOrigin"]))
     return read_lanelet_map(path, origin, utm_zone(float(meta["lonLocation"]))), meta
@@ -42,6 +44,7 @@ def test_files_follow_the_exid_format(exid_root: Path) -> None:
     assert (data / "00_tracksMeta.csv").read_text().splitlines()[0] == ",".join(TRACKS_META_COLUMNS)
     rec = (data / "00_recordingMeta.csv").read_text().splitlines()
     assert rec[0] == ",".join(RECORDING_META_COLUMNS)
+
     # Same cell shapes as the real recording 01 row.
     def shape(c: str) -> str:
         return re.sub(r"\d+", "9", c)
@@ -79,10 +82,12 @@ def test_lanelets_offsets_and_flags_are_consistent_with_the_map(exid_root: Path)
     flag = t["laneChange"].cast(pl.Int64).to_numpy() != 0
     same_track = np.concatenate([[False], tid[1:] == tid[:-1]])
     changed = np.concatenate([[False], lanelet[1:] != lanelet[:-1]]) & same_track
-    lateral = np.array([
-        bool(c) and int(b) not in lmap.successors.get(int(a), [])  # type: ignore[attr-defined]
-        for a, b, c in zip(np.concatenate([[0], lanelet[:-1]]), lanelet, changed, strict=True)
-    ])
+    lateral = np.array(
+        [
+            bool(c) and int(b) not in lmap.successors.get(int(a), [])  # type: ignore[attr-defined]
+            for a, b, c in zip(np.concatenate([[0], lanelet[:-1]]), lanelet, changed, strict=True)
+        ]
+    )
     assert flag.sum() > 0
     assert (flag == lateral).all()
 
@@ -96,26 +101,39 @@ def store(exid_root: Path, tmp_path: Path) -> Store:
 def test_lane_change_episodes_match_the_csv(store: Store, exid_root: Path) -> None:
     eps = store.episodes()
     assert eps.height > 5
-    steps = store.steps().join(eps.select("episode", "recording_id", "track_id", "direction", "change_step"), on="episode")
+    steps = store.steps().join(
+        eps.select("episode", "recording_id", "track_id", "direction", "change_step"), on="episode"
+    )
     for rec in (0, 1):
-        t = pl.read_csv(exid_root / "data" / f"{rec:02d}_tracks.csv", schema_overrides=dict.fromkeys(MULTI_COLUMNS, pl.String))
+        t = pl.read_csv(
+            exid_root / "data" / f"{rec:02d}_tracks.csv",
+            schema_overrides=dict.fromkeys(MULTI_COLUMNS, pl.String),
+        )
         flags = t.group_by("trackId").agg((pl.col("laneChange") != 0).sum().alias("n"))
         ours = steps.filter(pl.col("recording_id") == rec)
         singles = set(flags.filter(pl.col("n") == 1)["trackId"].to_list())
         assert set(ours["track_id"].unique().to_list()) <= singles
-        j = ours.join(t.with_columns(
-            _slot0("latLaneCenterOffset").cast(pl.Float64).alias("off0"),
-            _slot0("laneWidth").cast(pl.Float64).alias("w0"),
-            _slot0("laneletId").cast(pl.Int64).alias("ll0"),
-        ), left_on=["track_id", "frame"], right_on=["trackId", "frame"])
+        j = ours.join(
+            t.with_columns(
+                _slot0("latLaneCenterOffset").cast(pl.Float64).alias("off0"),
+                _slot0("laneWidth").cast(pl.Float64).alias("w0"),
+                _slot0("laneletId").cast(pl.Int64).alias("ll0"),
+            ),
+            left_on=["track_id", "frame"],
+            right_on=["trackId", "frame"],
+        )
         assert j.height == ours.height
         np.testing.assert_array_equal(j["x"].to_numpy(), j["xCenter"].to_numpy())
         np.testing.assert_array_equal(j["y"].to_numpy(), j["yCenter"].to_numpy())
         np.testing.assert_allclose(j["speed"].to_numpy(), np.hypot(j["xVelocity"], j["yVelocity"]))
-        np.testing.assert_allclose(j["heading"].to_numpy(), np.radians(j["heading_right"].to_numpy()))
+        np.testing.assert_allclose(
+            j["heading"].to_numpy(), np.radians(j["heading_right"].to_numpy())
+        )
         assert (j["lanelet_id"] == j["ll0"]).all()
         after = j.filter(pl.col("step") >= pl.col("change_step"))
-        np.testing.assert_allclose(after["target_lane_distance"].to_numpy(), after["off0"].to_numpy(), atol=2e-3)
+        np.testing.assert_allclose(
+            after["target_lane_distance"].to_numpy(), after["off0"].to_numpy(), atol=2e-3
+        )
         # Before the change the target centreline is half of both lane widths away.
         before = j.filter(pl.col("step") < pl.col("change_step"))
         side = np.where(before["direction"].to_numpy() == "left", 1.0, -1.0)
@@ -139,19 +157,33 @@ def test_lane_change_episodes_match_the_csv(store: Store, exid_root: Path) -> No
         assert not after["lateral_overlap"].any()
         lead_after = after["leadId"].to_numpy() >= 0
         np.testing.assert_array_equal(after["has_lead"].to_numpy(), lead_after)
-        np.testing.assert_allclose(after["lead_gap"].to_numpy()[lead_after], after["leadDHW"].to_numpy()[lead_after], atol=2e-3)
+        np.testing.assert_allclose(
+            after["lead_gap"].to_numpy()[lead_after],
+            after["leadDHW"].to_numpy()[lead_after],
+            atol=2e-3,
+        )
 
 
 def test_episode_metadata_and_provenance(store: Store, exid_root: Path) -> None:
     eps = store.episodes()
-    assert set(eps["direction"].to_list()) <= {"left", "right"} and "left" in eps["direction"].to_list()
+    assert (
+        set(eps["direction"].to_list()) <= {"left", "right"}
+        and "left" in eps["direction"].to_list()
+    )
     assert eps["source"][0].startswith("exid/0/track/")
     prov = store.info.provenance
     names = {Path(r["path"]).name for r in prov["inputs"]}
     assert {"00_tracks.csv", "0_synthetic.osm", "1_synthetic.osm"} <= names
     assert len([n for n in names if n.endswith(".osm")]) == 2
     info = json.loads((store.path / "info.json").read_text())
-    wanted = {"target_lane_distance", "lead_gap", "rear_gap", "lateral_overlap", "speed", "action_lateral_velocity"}
+    wanted = {
+        "target_lane_distance",
+        "lead_gap",
+        "rear_gap",
+        "lateral_overlap",
+        "speed",
+        "action_lateral_velocity",
+    }
     assert wanted <= {f["name"] for f in info["features"]}
     assert all(f["description"] for f in info["features"])
 
@@ -170,7 +202,9 @@ def test_multi_valued_cells_parse_whatever_the_file_infers(exid_root: Path, tmp_
     assert a.equals(b)
 
 
-def test_bad_exid_inputs(exid_root: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+def test_bad_exid_inputs(
+    exid_root: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
     root = copy_tree(exid_root, tmp_path / "root")
     path = root / "data" / "01_tracks.csv"
     lines = path.read_text().split("\n")
@@ -182,7 +216,11 @@ def test_bad_exid_inputs(exid_root: Path, tmp_path: Path, capsys: pytest.Capture
     out = tmp_path / "s"
     assert run(["ingest", "exid", str(root / "data"), "--out", str(out)]) == 1
     err = capsys.readouterr().err
-    assert "01_tracks.csv" in err and "line 10" in err and f"column {TRACKS_COLUMNS.index('laneletId') + 1}" in err
+    assert (
+        "01_tracks.csv" in err
+        and "line 10" in err
+        and f"column {TRACKS_COLUMNS.index('laneletId') + 1}" in err
+    )
     assert not out.exists() and sha256_tree(root) == before
     code = run(["ingest", "exid", str(root / "data"), "--out", str(out), "--skip-bad", "--json"])
     assert code == 0
@@ -201,7 +239,10 @@ def test_reader_handles_reversed_ways_and_colliding_ids(exid_root: Path) -> None
     ll = lmap.lanelets  # type: ignore[attr-defined]
     for lane in ll.values():
         d = lane.centre[-1] - lane.centre[0]
-        assert np.dot(lane.left[-1] - lane.left[0], d) > 0 and np.dot(lane.right[-1] - lane.right[0], d) > 0
+        assert (
+            np.dot(lane.left[-1] - lane.left[0], d) > 0
+            and np.dot(lane.right[-1] - lane.right[0], d) > 0
+        )
         off, _ = project(lane.left, lane.centre)
         assert (off > 0).all()
     assert lmap.left_of[1001] == 1002 and lmap.right_of[1002] == 1001  # type: ignore[attr-defined]

@@ -196,7 +196,10 @@ def test_policy_from_run_dir(tmp_path: Path, capsys: pytest.CaptureFixture[str])
         ),
         (["--env", "GridworldA", "--solver", "magic"], "solver must be one of"),
         (["--env", "CartPole", "--solver", "soft"], "needs a tabular env"),
-        (["--env", "GridworldA", "--solver", "soft", "--temperature", "0"], "temperature must be > 0"),
+        (
+            ["--env", "GridworldA", "--solver", "soft", "--temperature", "0"],
+            "temperature must be > 0",
+        ),
     ],
 )
 def test_bad_input(
@@ -270,5 +273,10 @@ def test_driving_env_rollouts_need_and_use_the_recorded_store(
     assert run([*args, "--policy", "random", "--out", str(missing)]) == 1
     assert "none was given" in capsys.readouterr().err and not missing.exists()
     grid = tmp_path / "grid"
-    assert run(["ingest", "rollouts", "--env", "GridworldA", "--store", str(store), "--out", str(grid)]) == 1
+    assert (
+        run(
+            ["ingest", "rollouts", "--env", "GridworldA", "--store", str(store), "--out", str(grid)]
+        )
+        == 1
+    )
     assert "--store is for the driving envs" in capsys.readouterr().err and not grid.exists()

@@ -30,8 +30,12 @@ DEC2 = re.compile(r"^-?\d+\.\d{2}$")
 def shape(cell: str) -> str:
     """A token class for a CSV cell, to compare synthetic rows with real ones."""
     for name, pattern in (
-        ("int", r"-?\d+"), ("dec2", r"-?\d+\.\d{2}"), ("month", r"\d{2}\.\d{4}"),
-        ("sci", r"\d\.\d{6}e[+-]\d{2}"), ("hhmm", r"\d{2}:\d{2}"), ("day", r"Mon|Tue|Wed|Thu|Fri|Sat|Sun"),
+        ("int", r"-?\d+"),
+        ("dec2", r"-?\d+\.\d{2}"),
+        ("month", r"\d{2}\.\d{4}"),
+        ("sci", r"\d\.\d{6}e[+-]\d{2}"),
+        ("hhmm", r"\d{2}:\d{2}"),
+        ("day", r"Mon|Tue|Wed|Thu|Fri|Sat|Sun"),
         ("list2", r"\d+\.\d{2}(;\d+\.\d{2})+"),
     ):
         if re.fullmatch(pattern, cell):
@@ -72,7 +76,15 @@ def test_tracks_files_format(highd_dir: Path) -> None:
         cells = dict(zip(TRACKS_META_COLUMNS, line.split(","), strict=True))
         assert cells["class"] in ("Car", "Truck")
         assert cells["drivingDirection"] in ("1", "2")
-        for k in ("width", "height", "traveledDistance", "minXVelocity", "minDHW", "minTHW", "minTTC"):
+        for k in (
+            "width",
+            "height",
+            "traveledDistance",
+            "minXVelocity",
+            "minDHW",
+            "minTHW",
+            "minTTC",
+        ):
             assert DEC2.match(cells[k]), (k, cells[k])
 
 
@@ -84,7 +96,9 @@ def test_ids_frames_and_counts(highd_dir: Path) -> None:
     assert tracks["frame"].min() == 1
     assert int(rec["numVehicles"][0]) == meta.height
     assert int(rec["numCars"][0]) + int(rec["numTrucks"][0]) == meta.height
-    got = tracks.group_by("id").agg(pl.len().alias("n"), pl.col("frame").min().alias("f0"), pl.col("frame").max().alias("f1"))
+    got = tracks.group_by("id").agg(
+        pl.len().alias("n"), pl.col("frame").min().alias("f0"), pl.col("frame").max().alias("f1")
+    )
     j = meta.join(got, on="id")
     assert (j["numFrames"] == j["n"]).all()
     assert (j["initialFrame"] == j["f0"]).all() and (j["finalFrame"] == j["f1"]).all()
@@ -104,20 +118,30 @@ def test_neighbours_and_headways_come_from_the_vehicles(highd_dir: Path) -> None
     meta = pl.read_csv(highd_dir / "02_tracksMeta.csv").select("id", "drivingDirection")
     df = tracks.join(meta, on="id")
     other = df.select(
-        "frame", pl.col("id").alias("precedingId"), pl.col("x").alias("px"),
-        pl.col("width").alias("pw"), pl.col("laneId").alias("plane"), pl.col("xVelocity").alias("pv"),
+        "frame",
+        pl.col("id").alias("precedingId"),
+        pl.col("x").alias("px"),
+        pl.col("width").alias("pw"),
+        pl.col("laneId").alias("plane"),
+        pl.col("xVelocity").alias("pv"),
     )
-    with_pre = df.filter(pl.col("precedingId") > 0).join(other, on=["frame", "precedingId"], how="left")
+    with_pre = df.filter(pl.col("precedingId") > 0).join(
+        other, on=["frame", "precedingId"], how="left"
+    )
     assert with_pre["px"].null_count() == 0, "precedingId names a vehicle absent from the frame"
     assert (with_pre["plane"] == with_pre["laneId"]).all()
-    gap = pl.when(pl.col("drivingDirection") == 2).then(pl.col("px") - pl.col("x") - pl.col("width")).otherwise(
-        pl.col("x") - pl.col("px") - pl.col("pw")
+    gap = (
+        pl.when(pl.col("drivingDirection") == 2)
+        .then(pl.col("px") - pl.col("x") - pl.col("width"))
+        .otherwise(pl.col("x") - pl.col("px") - pl.col("pw"))
     )
     err = with_pre.select((gap - pl.col("dhw")).abs().max()).item()
     assert err < 0.03
     assert (with_pre["dhw"] > 0).all(), "a simulated vehicle overlaps its leader"
     assert (with_pre["precedingXVelocity"] == with_pre["pv"]).all()
-    thw = with_pre.select((pl.col("dhw") / pl.col("xVelocity").abs() - pl.col("thw")).abs().max()).item()
+    thw = with_pre.select(
+        (pl.col("dhw") / pl.col("xVelocity").abs() - pl.col("thw")).abs().max()
+    ).item()
     assert thw < 0.01
     none = df.filter(pl.col("precedingId") == 0)
     assert (none["dhw"] == 0).all() and (none["thw"] == 0).all() and (none["ttc"] == 0).all()
@@ -152,20 +176,29 @@ def test_driver_time_gap_is_recorded(tmp_path: Path) -> None:
 
 
 def test_desired_speeds_of_cars_and_trucks(tmp_path: Path) -> None:
-    p = HighDSynthParams(recordings=1, vehicles=40, seed=2, truck_share=0.5,
-                         car_speed=(22.0, 0.0), truck_speed=(20.0, 0.0))
+    p = HighDSynthParams(
+        recordings=1,
+        vehicles=40,
+        seed=2,
+        truck_share=0.5,
+        car_speed=(22.0, 0.0),
+        truck_speed=(20.0, 0.0),
+    )
     synth_highd(p, tmp_path / "r")
     drivers = pl.read_csv(tmp_path / "r" / "01_drivers.csv")
     trucks = drivers.filter(pl.col("class") == "Truck")
     assert trucks.height > 5 and (trucks["v0"] == 20.0).all()
     assert (drivers.filter(pl.col("class") == "Car")["v0"] == 22.0).all()
     # Trucks keep to the right-hand lanes unless asked to enter every lane.
-    tracks = pl.read_csv(tmp_path / "r" / "01_tracks.csv").join(drivers.select("id", "class"), on="id")
+    tracks = pl.read_csv(tmp_path / "r" / "01_tracks.csv").join(
+        drivers.select("id", "class"), on="id"
+    )
     meta = pl.read_csv(tmp_path / "r" / "01_tracksMeta.csv")
     spread = HighDSynthParams(**{**p.__dict__, "trucks_in_every_lane": True})
     synth_highd(spread, tmp_path / "every")
     every = pl.read_csv(tmp_path / "every" / "01_tracks.csv").join(
-        pl.read_csv(tmp_path / "every" / "01_drivers.csv").select("id", "class"), on="id")
+        pl.read_csv(tmp_path / "every" / "01_drivers.csv").select("id", "class"), on="id"
+    )
     lanes = [t.filter(pl.col("class") == "Truck")["laneId"].n_unique() for t in (tracks, every)]
     assert lanes[1] > lanes[0] and meta.height == 40
     for name in ("car_speed", "truck_speed"):
@@ -180,12 +213,20 @@ def test_same_seed_same_bytes(tmp_path: Path) -> None:
     synth_highd(HighDSynthParams(recordings=1, vehicles=6, seed=10), tmp_path / "c")
     for name in ("01_tracks.csv", "01_tracksMeta.csv", "01_recordingMeta.csv"):
         assert (tmp_path / "a" / name).read_bytes() == (tmp_path / "b" / name).read_bytes()
-    assert (tmp_path / "a" / "01_tracks.csv").read_bytes() != (tmp_path / "c" / "01_tracks.csv").read_bytes()
+    assert (tmp_path / "a" / "01_tracks.csv").read_bytes() != (
+        tmp_path / "c" / "01_tracks.csv"
+    ).read_bytes()
 
 
 def test_without_lane_changes_cars_keep_the_time_gap_behind_slow_trucks(tmp_path: Path) -> None:
-    base = HighDSynthParams(recordings=1, vehicles=60, seed=4, flow=2.0, truck_speed=(20.0, 0.5),
-                            trucks_in_every_lane=True)
+    base = HighDSynthParams(
+        recordings=1,
+        vehicles=60,
+        seed=4,
+        flow=2.0,
+        truck_speed=(20.0, 0.5),
+        trucks_in_every_lane=True,
+    )
     synth_highd(base, tmp_path / "mobil")
     synth_highd(HighDSynthParams(**{**base.__dict__, "lane_changes": False}), tmp_path / "idm")
     meta = {k: pl.read_csv(tmp_path / k / "01_tracksMeta.csv") for k in ("mobil", "idm")}

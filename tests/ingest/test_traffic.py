@@ -41,7 +41,12 @@ def test_lane_neighbours_finds_alongside_and_skips_self() -> None:
     own = lane_neighbours(frame, lane, s, length, lane)
     assert own.ahead.tolist() == [1, -1, 3, -1] and own.behind.tolist() == [-1, 0, -1, 2]
     left = lane_neighbours(frame, lane, s, length, np.array([1, 1, -1, -1]))
-    assert left.alongside[0, 0] == 2 and left.ahead[0] == 3 and left.ahead[1] == 3 and left.behind[1] == 2
+    assert (
+        left.alongside[0, 0] == 2
+        and left.ahead[0] == 3
+        and left.ahead[1] == 3
+        and left.behind[1] == 2
+    )
 
 
 def test_bad_params_raise() -> None:
@@ -53,15 +58,55 @@ def test_bad_params_raise() -> None:
 
 def test_synth_commands(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
     out = tmp_path / "hd"
-    assert run(["synth", "highd", "--out", str(out), "--recordings", "2", "--vehicles", "5", "--seed", "2", "--json"]) == 0
+    assert (
+        run(
+            [
+                "synth",
+                "highd",
+                "--out",
+                str(out),
+                "--recordings",
+                "2",
+                "--vehicles",
+                "5",
+                "--seed",
+                "2",
+                "--json",
+            ]
+        )
+        == 0
+    )
     summary = json.loads(capsys.readouterr().out)
     assert [r["id"] for r in summary["recordings"]] == [1, 2]
     assert (out / "02_tracks.csv").is_file()
     assert run(["synth", "highd", "--out", str(out), "--vehicles", "5"]) == 1
     platoons = tmp_path / "platoons"
-    assert run(["synth", "highd", "--out", str(platoons), "--vehicles", "20", "--first-recording",
-                "3", "--flow", "2", "--truck-speed", "20", "0", "--car-speed", "30", "0",
-                "--trucks-in-every-lane", "--no-lane-changes", "--json"]) == 0
+    assert (
+        run(
+            [
+                "synth",
+                "highd",
+                "--out",
+                str(platoons),
+                "--vehicles",
+                "20",
+                "--first-recording",
+                "3",
+                "--flow",
+                "2",
+                "--truck-speed",
+                "20",
+                "0",
+                "--car-speed",
+                "30",
+                "0",
+                "--trucks-in-every-lane",
+                "--no-lane-changes",
+                "--json",
+            ]
+        )
+        == 0
+    )
     capsys.readouterr()
     drivers = pl.read_csv(platoons / "03_drivers.csv")
     assert set(drivers["v0"].to_list()) <= {20.0, 30.0}
@@ -71,7 +116,12 @@ def test_synth_commands(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> N
     assert run(["synth", "highd", "--out", str(tmp_path / "bad"), "--truck-speed", "-1", "1"]) == 1
     ex = tmp_path / "ex"
     assert run(["synth", "exid", "--out", str(ex), "--vehicles", "6", "--time-gap", "1.1"]) == 0
-    assert (ex / "data" / "00_tracks.csv").is_file() and (ex / "maps" / "lanelet2" / "0_synthetic.osm").is_file()
+    assert (ex / "data" / "00_tracks.csv").is_file() and (
+        ex / "maps" / "lanelet2" / "0_synthetic.osm"
+    ).is_file()
     assert (pl.read_csv(ex / "data" / "00_drivers.csv")["T"] == 1.1).all()
     store = tmp_path / "st"
-    assert run(["ingest", "highd", str(out), "--out", str(store), "--jobs", "1", "--classes", "car"]) == 0
+    assert (
+        run(["ingest", "highd", str(out), "--out", str(store), "--jobs", "1", "--classes", "car"])
+        == 0
+    )

@@ -10,6 +10,7 @@ from iclpipe.report.learning import (
     constraint_heatmap,
     cost_histogram,
     history_plot,
+    outline_segments,
 )
 
 
@@ -36,6 +37,7 @@ def test_figures_are_written(tmp_path: Path) -> None:
             title="t",
             accrual=accrual,
             true_values=values > 0.5,
+            true_unsafe=values > 0.5,
         )
     )
     assert w > h  # two panels side by side
@@ -57,3 +59,25 @@ def test_figures_are_written(tmp_path: Path) -> None:
             title="GridworldA",
         )
     )
+
+
+def test_outline_of_the_true_unsafe_set_follows_cell_borders() -> None:
+    edges = np.arange(4) - 0.5  # a 3 x 3 grid of unit cells centred on 0, 1, 2
+    one = np.zeros((3, 3), dtype=bool)
+    one[1, 1] = True
+    segments = outline_segments(one, edges, edges)
+    assert sorted(segments) == sorted(
+        [
+            ((0.5, 0.5), (1.5, 0.5)),
+            ((0.5, 1.5), (1.5, 1.5)),
+            ((0.5, 0.5), (0.5, 1.5)),
+            ((1.5, 0.5), (1.5, 1.5)),
+        ]
+    )
+    # Two neighbouring cells in the grid's corner: their shared edge is not on the outline,
+    # the grid's border is.
+    two = np.zeros((3, 3), dtype=bool)
+    two[0, 0] = two[0, 1] = True
+    segments = outline_segments(two, edges, edges)
+    assert len(segments) == 6 and ((0.5, -0.5), (0.5, 0.5)) not in segments
+    assert ((-0.5, -0.5), (0.5, -0.5)) in segments

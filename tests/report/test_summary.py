@@ -57,8 +57,14 @@ def test_summary_of_store_ranking_and_run(tmp_path: Path) -> None:
                 "seed": 1,
                 "beta": 0.99,
                 "cmse": 0.05,
+                "cmse_zero": 0.1,
+                "cmse_one": 0.9,
+                "cmse_skill": 0.5,
+                "iou": 0.25,
+                "verdict": "not recovered",
                 "nad": 0.3,
                 "satisfaction": 1.0,
+                "true_satisfaction": 0.5,
             }
         )
     )
@@ -75,7 +81,19 @@ def test_summary_of_store_ranking_and_run(tmp_path: Path) -> None:
     assert result == {"figures": 1}
     assert "# T" in text and "1 episodes, 2 steps" in text
     assert "| 1 | speed | 0.5 | 0.001 | n/a |" in text
-    assert "| 0.05 | 0.3 | 1 | n/a |" in text
+    for row in (
+        "| CMSE | 0.05 |",
+        "| CMSE of the all-zero constraint | 0.1 |",
+        "| CMSE skill | 0.5 |",
+        "| IoU with the true unsafe set | 0.25 |",
+        "| verdict | not recovered |",
+        "| satisfaction (true constraint) | 0.5 |",
+    ):
+        assert row in text, row
+    assert (
+        "Verdict: constraint NOT recovered: skill 0.50 over the best trivial constraint "
+        "(CMSE 0.0500 vs 0.1000 for the all-zero constraint), IoU 0.25." in text
+    )
     figures = json.loads((out / "summary.json").read_text())["figures"]
     assert figures == [str((tmp_path / "run" / "figures" / "constraint.png").resolve())]
 

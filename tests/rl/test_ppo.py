@@ -41,8 +41,9 @@ def test_same_seed_same_result_and_safetensors_round_trip(tmp_path) -> None:
     params = penalty_fast_defaults(ENV, seed=3, epochs=3)
     a, b = train_ppo(params), train_ppo(params)
     assert a.history == b.history
-    for (k, va), vb in zip(a.policy.state_dict().items(), b.policy.state_dict().values(),
-                           strict=True):
+    for (k, va), vb in zip(
+        a.policy.state_dict().items(), b.policy.state_dict().values(), strict=True
+    ):
         assert torch.equal(va, vb), k
     c = train_ppo(replace(params, seed=4))
     assert c.history != a.history
@@ -55,8 +56,9 @@ def test_same_seed_same_result_and_safetensors_round_trip(tmp_path) -> None:
 
 def test_lagrangian_multiplier_follows_the_episode_cost() -> None:
     # CartPoleMR with a tiny beta: the episode cost exceeds it, so lambda must grow.
-    params = lagrangian_defaults("iclpipe/CartPoleMR-v0", epochs=3, beta=1.0,
-                                 episodes_per_epoch=8, update_epochs=2)
+    params = lagrangian_defaults(
+        "iclpipe/CartPoleMR-v0", epochs=3, beta=1.0, episodes_per_epoch=8, update_epochs=2
+    )
     result = train_ppo(params)
     lams = [h["multiplier"] for h in result.history]
     costs = [h["mean_cost"] for h in result.history]
@@ -67,9 +69,13 @@ def test_lagrangian_multiplier_follows_the_episode_cost() -> None:
 
 
 def test_gaussian_policy_on_halfcheetah() -> None:
-    params = lagrangian_defaults("iclpipe/HalfCheetahConstrained-v0", epochs=2,
-                                 episodes_per_epoch=2, update_epochs=1,
-                                 env_kwargs=(("horizon", 30),))
+    params = lagrangian_defaults(
+        "iclpipe/HalfCheetahConstrained-v0",
+        epochs=2,
+        episodes_per_epoch=2,
+        update_epochs=1,
+        env_kwargs=(("horizon", 30),),
+    )
     result = train_ppo(params)
     assert [h["steps"] for h in result.history] == [60.0, 60.0]
     act = result.policy.act_fn(torch.Generator().manual_seed(0), clip=True)
@@ -84,12 +90,15 @@ def test_sgd_projection_is_plain_gradient_steps() -> None:
 
     with pytest.raises(ValueError, match="feasibility_optimizer"):
         PPOParams(env_id=ENV, feasibility_optimizer="rmsprop")  # type: ignore[arg-type]
-    params = PPOParams(env_id=ENV, epochs=2, seed=0, feasibility_optimizer="sgd",
-                       feasibility_lr=1e-3)
+    params = PPOParams(
+        env_id=ENV, epochs=2, seed=0, feasibility_optimizer="sgd", feasibility_lr=1e-3
+    )
     a = train_ppo(params)
     b = train_ppo(params)
     for pa, pb in zip(a.policy.parameters(), b.policy.parameters(), strict=True):
         assert torch.equal(pa, pb)
     adam = train_ppo(replace(params, feasibility_optimizer="adam"))
-    assert any(not torch.equal(pa, pc) for pa, pc in
-               zip(a.policy.parameters(), adam.policy.parameters(), strict=True))
+    assert any(
+        not torch.equal(pa, pc)
+        for pa, pc in zip(a.policy.parameters(), adam.policy.parameters(), strict=True)
+    )

@@ -35,8 +35,14 @@ from iclpipe.rl.ppo import PPOParams
 # PPO steps per epoch of thesis Tables B.2/B.3 per env family (gridworld, cartpole, highD:
 # 2000; MuJoCo: 4000). This project's PPO collects whole episodes, so an epoch runs
 # ceil(steps / horizon) episodes in parallel: at most that many steps.
-STEPS_PER_EPOCH: dict[str, int] = {"gridworld": 2000, "cartpole": 2000, "highway": 2000,
-                                   "highd": 2000, "mujoco": 4000, "exid": 1000}
+STEPS_PER_EPOCH: dict[str, int] = {
+    "gridworld": 2000,
+    "cartpole": 2000,
+    "highway": 2000,
+    "highd": 2000,
+    "mujoco": 4000,
+    "exid": 1000,
+}
 
 
 @dataclass
@@ -71,8 +77,10 @@ def check_features(env_id: str, features: Sequence[str]) -> None:
     names = get_spec(env_id).feature_names
     unknown = [f for f in features if f not in names]
     if unknown:
-        raise IclpipeError(f"constraint features {unknown} are not features of {env_id}",
-                           f"choose among {list(names)}")
+        raise IclpipeError(
+            f"constraint features {unknown} are not features of {env_id}",
+            f"choose among {list(names)}",
+        )
 
 
 def check_positive(owner: object, names: Sequence[str], strict: bool = True) -> None:
@@ -86,15 +94,23 @@ def check_positive(owner: object, names: Sequence[str], strict: bool = True) -> 
             raise IclpipeError(f"{name} must be {bound}, got {value}", f"pass {name} {bound}")
 
 
-def prepare(env_id: str, features: tuple[str, ...], beta: float,
-            expert_steps: pl.DataFrame) -> Setup:
+def prepare(
+    env_id: str, features: tuple[str, ...], beta: float, expert_steps: pl.DataFrame
+) -> Setup:
     spec = get_spec(env_id)
     names = spec.feature_names
     grid = family_grid(spec.family) if features == spec.constraint_features else None
     true_cost = true_cost_on(spec, features)
-    return Setup(spec, features, [names.index(f) for f in features],
-                 expert_trajectories(expert_steps, features, env_id), grid, true_cost,
-                 float(spec.discount), float(beta))
+    return Setup(
+        spec,
+        features,
+        [names.index(f) for f in features],
+        expert_trajectories(expert_steps, features, env_id),
+        grid,
+        true_cost,
+        float(spec.discount),
+        float(beta),
+    )
 
 
 def episodes_for(spec: EnvSpec, steps: int | None = None) -> int:
@@ -110,8 +126,13 @@ def baseline_ppo(spec: EnvSpec, **overrides: Any) -> PPOParams:
     0.2 and no entropy bonus (the thesis's MuJoCo PPO, Table B.7)."""
     continuous = spec.action_kind == "continuous"
     base = PPOParams(
-        env_id=spec.id, lr=5e-4, value_lr=5e-4, minibatch_size=64, minibatches=25,
-        value_coef=0.5, max_grad_norm=0.5,
+        env_id=spec.id,
+        lr=5e-4,
+        value_lr=5e-4,
+        minibatch_size=64,
+        minibatches=25,
+        value_coef=0.5,
+        max_grad_norm=0.5,
         activation="tanh" if continuous else "relu",
         gae_lambda=0.97 if continuous else None,
         clip=0.2 if continuous else 0.1,
@@ -127,8 +148,9 @@ def step_inputs(obs: np.ndarray, actions: np.ndarray, columns: list[int]) -> tor
     return torch.from_numpy(np.concatenate([o, a], axis=1)[:, columns].astype(np.float32))
 
 
-def cost_fn_of(constraint: ConstraintNet, columns: list[int]) -> Callable[
-        [np.ndarray, np.ndarray], np.ndarray]:
+def cost_fn_of(
+    constraint: ConstraintNet, columns: list[int]
+) -> Callable[[np.ndarray, np.ndarray], np.ndarray]:
     """The constraint as a PPO cost function (obs, actions) -> (n,) float64; it reads the
     net's current weights at each call, so updates of the net reach the running PPO."""
 
@@ -145,12 +167,12 @@ def batch_inputs(batch: EpisodeBatch, columns: list[int]) -> PaddedTrajectories:
     acts = batch.actions.reshape(e, t, -1).astype(np.float64)
     rows = np.concatenate([batch.obs.reshape(e, t, -1).astype(np.float64), acts], axis=2)
     inputs = np.where(batch.mask[:, :, None], rows[:, :, columns], 0.0).astype(np.float32)
-    return PaddedTrajectories(torch.from_numpy(inputs),
-                              torch.as_tensor(batch.lengths, dtype=torch.int64))
+    return PaddedTrajectories(
+        torch.from_numpy(inputs), torch.as_tensor(batch.lengths, dtype=torch.int64)
+    )
 
 
-def new_constraint(setup: Setup, seed: int, hidden: tuple[int, ...] = (64, 64)
-                   ) -> ConstraintNet:
+def new_constraint(setup: Setup, seed: int, hidden: tuple[int, ...] = (64, 64)) -> ConstraintNet:
     """Inputs scaled to [-1, 1] over the metric grid's box where the thesis has one, else over
     the expert's range (as ICL does), so the same seed gives every method the same start."""
     if setup.grid is not None:
@@ -159,23 +181,37 @@ def new_constraint(setup: Setup, seed: int, hidden: tuple[int, ...] = (64, 64)
     else:
         pts = setup.expert.points()
         low, high = list(pts.min(axis=0)), list(pts.max(axis=0))
-    return ConstraintNet.for_bounds(low, high, hidden=hidden, feature_names=list(setup.features),
-                                    generator=torch.Generator().manual_seed(seed))
+    return ConstraintNet.for_bounds(
+        low,
+        high,
+        hidden=hidden,
+        feature_names=list(setup.features),
+        generator=torch.Generator().manual_seed(seed),
+    )
 
 
-def rollout(spec: EnvSpec, policy: Policy, count: int, seed: int,
-            env_kwargs: dict[str, Any]) -> EpisodeBatch:
+def rollout(
+    spec: EnvSpec, policy: Policy, count: int, seed: int, env_kwargs: dict[str, Any]
+) -> EpisodeBatch:
     """`count` fresh episodes of `policy`, all randomness from `seed`."""
     venv = make_batched(spec.id, count, seed=seed, autoreset_mode="Disabled", **env_kwargs)
     try:
-        return collect_episodes(venv, policy.act_fn(torch.Generator().manual_seed(seed)), count,
-                                spec.horizon, seed=seed)
+        return collect_episodes(
+            venv, policy.act_fn(torch.Generator().manual_seed(seed)), count, spec.horizon, seed=seed
+        )
     finally:
         venv.close()
 
 
-def evaluate(setup: Setup, policy: Policy, constraint: ConstraintNet, episodes: int, seed: int,
-             env_kwargs: dict[str, Any], nad_combine: Combine = "sum") -> dict[str, Any]:
+def evaluate(
+    setup: Setup,
+    policy: Policy,
+    constraint: ConstraintNet,
+    episodes: int,
+    seed: int,
+    env_kwargs: dict[str, Any],
+    nad_combine: Combine = "sum",
+) -> dict[str, Any]:
     """CMSE, NAD, satisfaction (agent, expert; learned constraint, original beta), mean
     learned and true discounted cost and mean discounted return of `episodes` fresh episodes."""
     spec = setup.spec
@@ -186,14 +222,17 @@ def evaluate(setup: Setup, policy: Policy, constraint: ConstraintNet, episodes: 
         jc_expert = discounted_costs(constraint, setup.expert, setup.gamma).double().numpy()
     mean_true = None
     if spec.has_true_cost:
-        mean_true = float(batch.discounted_sum(batch.per_step_cost(spec.true_cost),
-                                               setup.gamma).mean())
+        mean_true = float(
+            batch.discounted_sum(batch.per_step_cost(spec.true_cost), setup.gamma).mean()
+        )
     grid, true_cost = setup.grid, setup.true_cost
     return {
         "cmse": cmse(constraint.numpy_fn(), true_cost, grid)
-        if grid is not None and true_cost is not None else None,
+        if grid is not None and true_cost is not None
+        else None,
         "nad": nad(setup.expert.points(), agent.points(), grid, nad_combine)
-        if grid is not None else None,
+        if grid is not None
+        else None,
         "satisfaction": satisfaction_probability(jc_agent, setup.beta),
         "expert_satisfaction": satisfaction_probability(jc_expert, setup.beta),
         "mean_learned_cost": float(jc_agent.mean()),
@@ -207,13 +246,19 @@ def should_evaluate(iteration: int, iterations: int, every: int) -> bool:
     return iteration == iterations or iteration % every == 0
 
 
-def final_metrics(method: str, setup: Setup, seed: int, history: list[dict[str, Any]],
-                  started: float, delta: float | None, learning_beta: float,
-                  notes: Sequence[str] = ()) -> dict[str, Any]:
+def final_metrics(
+    method: str,
+    setup: Setup,
+    seed: int,
+    history: list[dict[str, Any]],
+    started: float,
+    delta: float | None,
+    learning_beta: float,
+    notes: Sequence[str] = (),
+) -> dict[str, Any]:
     """metrics.json's content: ICL's keys (the last evaluation's values) plus notes."""
     if not history:
-        raise IclpipeError(f"{method} finished without an evaluation",
-                           "run at least one iteration")
+        raise IclpipeError(f"{method} finished without an evaluation", "run at least one iteration")
     last = history[-1]
     return {
         "method": method,

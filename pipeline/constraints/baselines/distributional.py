@@ -83,8 +83,15 @@ class QuantileCritic(nn.Module):
     obs_shift: torch.Tensor
     obs_scale: torch.Tensor
 
-    def __init__(self, obs_dim: int, n_quantiles: int, hidden: Sequence[int], activation: str,
-                 shift: np.ndarray, scale: np.ndarray) -> None:
+    def __init__(
+        self,
+        obs_dim: int,
+        n_quantiles: int,
+        hidden: Sequence[int],
+        activation: str,
+        shift: np.ndarray,
+        scale: np.ndarray,
+    ) -> None:
         super().__init__()
         self.obs_dim = obs_dim
         self.register_buffer("obs_shift", torch.as_tensor(shift, dtype=torch.float32))
@@ -97,8 +104,14 @@ class QuantileCritic(nn.Module):
         return self.net((o - self.obs_shift) / self.obs_scale)
 
 
-def gae(per_step: np.ndarray, v: np.ndarray, v_final: np.ndarray, batch: EpisodeBatch,
-        gamma: float, lam: float) -> np.ndarray:
+def gae(
+    per_step: np.ndarray,
+    v: np.ndarray,
+    v_final: np.ndarray,
+    batch: EpisodeBatch,
+    gamma: float,
+    lam: float,
+) -> np.ndarray:
     """GAE(lambda) advantages (E, T) of per-step signals given V on every step and on the
     final obs; episodes cut by the horizon bootstrap from V(final obs), ended ones from 0."""
     e, t_max = batch.mask.shape
@@ -107,8 +120,9 @@ def gae(per_step: np.ndarray, v: np.ndarray, v_final: np.ndarray, batch: Episode
     for t in range(t_max - 1, -1, -1):
         live = batch.mask[:, t]
         ends_here = live & ((t == t_max - 1) | ~batch.mask[:, min(t + 1, t_max - 1)])
-        v_next = np.where(ends_here, np.where(batch.truncated[:, t], v_final, 0.0),
-                          v[:, min(t + 1, t_max - 1)])
+        v_next = np.where(
+            ends_here, np.where(batch.truncated[:, t], v_final, 0.0), v[:, min(t + 1, t_max - 1)]
+        )
         delta = per_step[:, t] + gamma * v_next - v[:, t]
         last = np.where(live, delta + gamma * lam * np.where(ends_here, 0.0, last), 0.0)
         adv[:, t] = last
@@ -126,24 +140,34 @@ class DistributionalPPO:
         self.p = p
         self.spec = get_spec(p.env_id)
         self.gamma = float(self.spec.discount)
-        self.venv = make_batched(p.env_id, p.episodes_per_epoch, seed=p.seed,
-                                 autoreset_mode="Disabled", **dict(p.env_kwargs))
+        self.venv = make_batched(
+            p.env_id,
+            p.episodes_per_epoch,
+            seed=p.seed,
+            autoreset_mode="Disabled",
+            **dict(p.env_kwargs),
+        )
         obs_space, act_space = self.venv.single_observation_space, self.venv.single_action_space
         shift, scale = obs_scaling(obs_space)
-        shape = PPOParams(p.env_id, hidden=p.hidden, activation=p.activation,
-                          init_log_std=p.init_log_std)
+        shape = PPOParams(
+            p.env_id, hidden=p.hidden, activation=p.activation, init_log_std=p.init_log_std
+        )
         with torch.random.fork_rng(devices=[]):
             torch.manual_seed(p.seed)
             self.policy = make_policy(self.spec, shape, obs_space, act_space)
             self.value = ValueNet(len(shift), p.hidden, p.activation, shift, scale)
-            self.critic = QuantileCritic(len(shift), p.n_quantiles, p.hidden, p.activation,
-                                         shift, scale)
+            self.critic = QuantileCritic(
+                len(shift), p.n_quantiles, p.hidden, p.activation, shift, scale
+            )
         # The main PPO's fused Adam step with per-group clipping: the same update as an Adam
         # and clip_grad_norm_ per group, at a quarter of the for-loop Adam's CPU time.
         self.step: Callable[[torch.Tensor], None] = JointStep(
-            [(list(self.policy.parameters()), p.lr),
-             ([*self.value.parameters(), *self.critic.parameters()], p.value_lr)],
-            p.max_grad_norm)
+            [
+                (list(self.policy.parameters()), p.lr),
+                ([*self.value.parameters(), *self.critic.parameters()], p.value_lr),
+            ],
+            p.max_grad_norm,
+        )
         self.gen = torch.Generator().manual_seed(p.seed)
         self.rng = np.random.default_rng(p.seed)
         self.act = self.policy.act_fn(self.gen)
@@ -203,13 +227,19 @@ class DistributionalPPO:
 
     def _collect(self) -> EpisodeBatch:
         first = self.epochs_done == 0
-        batch = collect_episodes(self.venv, self.act, self.p.episodes_per_epoch,
-                                 self.spec.horizon, seed=self.p.seed if first else None)
+        batch = collect_episodes(
+            self.venv,
+            self.act,
+            self.p.episodes_per_epoch,
+            self.spec.horizon,
+            seed=self.p.seed if first else None,
+        )
         self.last_batch = batch
         return batch
 
-    def _td_atoms(self, batch: EpisodeBatch, costs: np.ndarray, atoms: torch.Tensor,
-                  atoms_final: torch.Tensor) -> torch.Tensor:
+    def _td_atoms(
+        self, batch: EpisodeBatch, costs: np.ndarray, atoms: torch.Tensor, atoms_final: torch.Tensor
+    ) -> torch.Tensor:
         """Targets c_t + gamma Z(s_{t+1}) (n_steps, N) in flat (episode, step) order."""
         mask = batch.mask
         e, t_max = mask.shape
@@ -227,15 +257,22 @@ class DistributionalPPO:
         target = c + self.gamma * nxt
         return target[torch.from_numpy(mask)]
 
-    def _update(self, obs: np.ndarray, actions: np.ndarray, logp_old: torch.Tensor,
-                adv: torch.Tensor, target_v: torch.Tensor, target_atoms: torch.Tensor) -> None:
+    def _update(
+        self,
+        obs: np.ndarray,
+        actions: np.ndarray,
+        logp_old: torch.Tensor,
+        adv: torch.Tensor,
+        target_v: torch.Tensor,
+        target_atoms: torch.Tensor,
+    ) -> None:
         p = self.p
         n = len(obs)
         obs_t = torch.from_numpy(np.asarray(obs, dtype=np.float32).reshape(n, -1))
         for _ in range(p.update_epochs):
             order = self.rng.permutation(n)
             for start in range(0, n, p.minibatch_size):
-                idx = order[start:start + p.minibatch_size]
+                idx = order[start : start + p.minibatch_size]
                 logp, entropy = self.policy.log_prob_entropy(obs[idx], actions[idx])
                 ratio = torch.exp(logp - logp_old[idx])
                 a = adv[idx]

@@ -51,8 +51,12 @@ from iclpipe.rl.ppo import EpochHooks, train_ppo
 # (iterations, PPO epochs per iteration): Table B.2's total steps / steps per epoch, split into
 # 10 evaluations (MuJoCo 3.5M / 4000 = 875 epochs, rounded to 10 x 88).
 _FAMILY_SCHEDULE: dict[str, tuple[int, int]] = {
-    "gridworld": (10, 100), "cartpole": (10, 100), "highway": (10, 20), "highd": (10, 20),
-    "mujoco": (10, 88), "exid": (10, 350),
+    "gridworld": (10, 100),
+    "cartpole": (10, 100),
+    "highway": (10, 20),
+    "highd": (10, 20),
+    "mujoco": (10, 88),
+    "exid": (10, 350),
 }
 
 
@@ -88,9 +92,20 @@ class GailParams:
         get_spec(self.env_id)
         if self.features is not None:
             check_features(self.env_id, self.features)
-        check_positive(self, ("beta", "iterations", "rl_epochs", "episodes_per_epoch",
-                              "discriminator_lr", "discriminator_steps", "reward_floor",
-                              "eval_every", "eval_episodes"))
+        check_positive(
+            self,
+            (
+                "beta",
+                "iterations",
+                "rl_epochs",
+                "episodes_per_epoch",
+                "discriminator_lr",
+                "discriminator_steps",
+                "reward_floor",
+                "eval_every",
+                "eval_episodes",
+            ),
+        )
 
     def resolved(self) -> GailParams:
         spec = get_spec(self.env_id)
@@ -101,7 +116,8 @@ class GailParams:
             features=spec.constraint_features if self.features is None else self.features,
             iterations=iters if self.iterations is None else self.iterations,
             rl_epochs=epochs if self.rl_epochs is None else self.rl_epochs,
-            episodes_per_epoch=episodes_for(spec) if self.episodes_per_epoch is None
+            episodes_per_epoch=episodes_for(spec)
+            if self.episodes_per_epoch is None
             else self.episodes_per_epoch,
         )
 
@@ -123,21 +139,21 @@ class _Discriminator:
     def reward(self, obs: np.ndarray, actions: np.ndarray, r0: np.ndarray) -> np.ndarray:
         with torch.no_grad():
             c = self.net(step_inputs(obs, actions, self.setup.columns)).double()
-        return gail_reward(torch.as_tensor(r0, dtype=torch.float64), c,
-                           self.p.reward_floor).numpy()
+        return gail_reward(torch.as_tensor(r0, dtype=torch.float64), c, self.p.reward_floor).numpy()
 
     def update(self, batch: EpisodeBatch) -> None:
-        agent_x = step_inputs(batch.flat(batch.obs), batch.flat(batch.actions),
-                              self.setup.columns)
+        agent_x = step_inputs(batch.flat(batch.obs), batch.flat(batch.actions), self.setup.columns)
         for _ in range(self.p.discriminator_steps):
             c_agent, c_expert = self.net(agent_x), self.net(self.expert_x)
             loss = gail_discriminator_loss(c_agent, c_expert)
             self.opt.zero_grad()
             loss.backward()
             self.opt.step()
-        self.last = {"discriminator_loss": float(loss.detach()),
-                     "c_agent_mean": float(c_agent.detach().mean()),
-                     "c_expert_mean": float(c_expert.detach().mean())}
+        self.last = {
+            "discriminator_loss": float(loss.detach()),
+            "c_agent_mean": float(c_agent.detach().mean()),
+            "c_expert_mean": float(c_expert.detach().mean()),
+        }
 
 
 def _learn(p: GailParams, expert_steps: pl.DataFrame) -> BaselineResult:
@@ -162,21 +178,41 @@ def _learn(p: GailParams, expert_steps: pl.DataFrame) -> BaselineResult:
         eval_seed = int(rng.integers(0, 2**31 - 1))
         if not should_evaluate(iteration, iterations, p.eval_every):
             return
-        record = evaluate(setup, policy, constraint, p.eval_episodes, eval_seed, env_kwargs,
-                          p.nad_combine)
-        record.update({"iteration": iteration, "epochs": epoch + 1, **disc.last,
-                       "seconds": time.perf_counter() - state["t0"]})
+        record = evaluate(
+            setup, policy, constraint, p.eval_episodes, eval_seed, env_kwargs, p.nad_combine
+        )
+        record.update(
+            {
+                "iteration": iteration,
+                "epochs": epoch + 1,
+                **disc.last,
+                "seconds": time.perf_counter() - state["t0"],
+            }
+        )
         history.append(record)
         state["t0"] = time.perf_counter()
 
-    ppo = baseline_ppo(spec, algorithm="unconstrained", seed=p.seed, epochs=epochs,
-                       episodes_per_epoch=p.episodes_per_epoch,
-                       buffer_size=p.episodes_per_epoch * spec.horizon, env_kwargs=p.env_kwargs)
+    ppo = baseline_ppo(
+        spec,
+        algorithm="unconstrained",
+        seed=p.seed,
+        epochs=epochs,
+        episodes_per_epoch=p.episodes_per_epoch,
+        buffer_size=p.episodes_per_epoch * spec.horizon,
+        env_kwargs=p.env_kwargs,
+    )
     # Costs are only logged by the unconstrained PPO (the env's true cost where it has one).
     rl = train_ppo(ppo, None, hooks=EpochHooks(reward_fn=disc.reward, on_epoch=on_epoch))
     for record in history:
         record["rl_mean_shaped_return"] = rl.history[int(record["epochs"]) - 1]["mean_return"]
-    metrics = final_metrics("gail-constraint", setup, p.seed, history, started, None, p.beta,
-                            notes=("discriminator = constraint, reward r0 + log(1 - c)",))
+    metrics = final_metrics(
+        "gail-constraint",
+        setup,
+        p.seed,
+        history,
+        started,
+        None,
+        p.beta,
+        notes=("discriminator = constraint, reward r0 + log(1 - c)",),
+    )
     return BaselineResult(p, constraint, rl.policy, history, metrics)
-

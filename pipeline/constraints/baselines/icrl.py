@@ -59,8 +59,14 @@ from iclpipe.rl.ppo import EpochHooks, train_ppo
 
 # ICRL iterations per env family (Table B.3: 200 gridworld/cartpole, 40 highD, 125 MuJoCo,
 # 250 ExiD). PPO epochs per iteration = forward timesteps 10000 / steps per epoch.
-_FAMILY_ITERATIONS: dict[str, int] = {"gridworld": 200, "cartpole": 200, "highway": 40,
-                                      "highd": 40, "mujoco": 125, "exid": 250}
+_FAMILY_ITERATIONS: dict[str, int] = {
+    "gridworld": 200,
+    "cartpole": 200,
+    "highway": 40,
+    "highd": 40,
+    "mujoco": 125,
+    "exid": 250,
+}
 FORWARD_STEPS = 10_000
 Likelihood = Literal["trajectory", "step"]
 
@@ -107,36 +113,66 @@ class IcrlParams:
         get_spec(self.env_id)
         if self.features is not None:
             check_features(self.env_id, self.features)
-        check_positive(self, ("beta", "iterations", "rl_epochs", "episodes_per_epoch",
-                              "multiplier_lr", "backward_iterations", "forward_kl",
-                              "backward_kl", "constraint_lr", "eval_every", "eval_episodes"))
-        check_positive(self, ("budget", "multiplier_init", "backward_rollouts",
-                              "regularization"), strict=False)
+        check_positive(
+            self,
+            (
+                "beta",
+                "iterations",
+                "rl_epochs",
+                "episodes_per_epoch",
+                "multiplier_lr",
+                "backward_iterations",
+                "forward_kl",
+                "backward_kl",
+                "constraint_lr",
+                "eval_every",
+                "eval_episodes",
+            ),
+        )
+        check_positive(
+            self, ("budget", "multiplier_init", "backward_rollouts", "regularization"), strict=False
+        )
         if self.likelihood not in ("trajectory", "step"):
-            raise IclpipeError(f"likelihood must be trajectory or step, not "
-                               f"{self.likelihood!r}", "pick trajectory or step")
+            raise IclpipeError(
+                f"likelihood must be trajectory or step, not {self.likelihood!r}",
+                "pick trajectory or step",
+            )
 
     def resolved(self) -> IcrlParams:
         spec = get_spec(self.env_id)
-        iterations = _FAMILY_ITERATIONS.get(spec.family, 200) if self.iterations is None \
-            else self.iterations
-        episodes = episodes_for(spec) if self.episodes_per_epoch is None \
-            else self.episodes_per_epoch
-        epochs = max(1, math.ceil(FORWARD_STEPS / (episodes * spec.horizon))) \
-            if self.rl_epochs is None else self.rl_epochs
+        iterations = (
+            _FAMILY_ITERATIONS.get(spec.family, 200) if self.iterations is None else self.iterations
+        )
+        episodes = (
+            episodes_for(spec) if self.episodes_per_epoch is None else self.episodes_per_epoch
+        )
+        epochs = (
+            max(1, math.ceil(FORWARD_STEPS / (episodes * spec.horizon)))
+            if self.rl_epochs is None
+            else self.rl_epochs
+        )
         return replace(
             self,
             beta=spec.beta if self.beta is None else self.beta,
             features=spec.constraint_features if self.features is None else self.features,
-            iterations=iterations, rl_epochs=epochs, episodes_per_epoch=episodes,
+            iterations=iterations,
+            rl_epochs=epochs,
+            episodes_per_epoch=episodes,
             eval_every=max(1, iterations // 10) if self.eval_every is None else self.eval_every,
         )
 
 
-def backward_update(constraint: ConstraintNet, optimizer: torch.optim.Optimizer,
-                    expert: Samples, nominal: Samples, iterations: int, forward_kl: float,
-                    backward_kl: float, regularization: float,
-                    likelihood: Likelihood = "trajectory") -> dict[str, float]:
+def backward_update(
+    constraint: ConstraintNet,
+    optimizer: torch.optim.Optimizer,
+    expert: Samples,
+    nominal: Samples,
+    iterations: int,
+    forward_kl: float,
+    backward_kl: float,
+    regularization: float,
+    likelihood: Likelihood = "trajectory",
+) -> dict[str, float]:
     """ICRL's backward step on expert and agent samples, the agent's drawn under the
     constraint's current weights; returns the steps taken, last loss and KL estimates.
     likelihood "trajectory" sums each side's terms per trajectory (the max-ent gradient);
@@ -154,15 +190,20 @@ def backward_update(constraint: ConstraintNet, optimizer: torch.optim.Optimizer,
         kl_old_new, kl_new_old = iw.kl_old_new, iw.kl_new_old
         if steps > 0 and (kl_old_new >= forward_kl or kl_new_old >= backward_kl):
             break
-        loss = icrl_backward_loss(constraint(expert.x), c_nominal, iw.weights, regularization,
-                                  n_expert, n_nominal)
+        loss = icrl_backward_loss(
+            constraint(expert.x), c_nominal, iw.weights, regularization, n_expert, n_nominal
+        )
         optimizer.zero_grad()
         loss.backward()
         optimizer.step()
         steps += 1
         loss_value = float(loss.detach())
-    return {"backward_steps": float(steps), "backward_loss": loss_value,
-            "kl_old_new": kl_old_new, "kl_new_old": kl_new_old}
+    return {
+        "backward_steps": float(steps),
+        "backward_loss": loss_value,
+        "kl_old_new": kl_old_new,
+        "kl_new_old": kl_new_old,
+    }
 
 
 @dataclass(frozen=True)
@@ -177,8 +218,14 @@ class Samples:
         return cls(torch.from_numpy(padded.points().astype(np.float32)), len(padded))
 
 
-def nominal_samples(setup: Setup, batch: EpisodeBatch, policy: Policy, count: int,
-                    rng: np.random.Generator, env_kwargs: dict[str, Any]) -> Samples:
+def nominal_samples(
+    setup: Setup,
+    batch: EpisodeBatch,
+    policy: Policy,
+    count: int,
+    rng: np.random.Generator,
+    env_kwargs: dict[str, Any],
+) -> Samples:
     """Agent samples for a backward step: `batch`'s episodes, or `count` fresh episodes of
     `policy` when count > 0."""
     if count > 0:
@@ -211,26 +258,46 @@ def _learn(p: IcrlParams, expert_steps: pl.DataFrame) -> BaselineResult:
             return
         iteration = (epoch + 1) // rl_epochs
         nominal = nominal_samples(setup, batch, policy, p.backward_rollouts, rng, env_kwargs)
-        info = backward_update(constraint, optimizer, expert, nominal,
-                               p.backward_iterations, p.forward_kl, p.backward_kl,
-                               p.regularization, p.likelihood)
+        info = backward_update(
+            constraint,
+            optimizer,
+            expert,
+            nominal,
+            p.backward_iterations,
+            p.forward_kl,
+            p.backward_kl,
+            p.regularization,
+            p.likelihood,
+        )
         eval_seed = int(rng.integers(0, 2**31 - 1))
         if not should_evaluate(iteration, iterations, eval_every):
             return
-        record = evaluate(setup, policy, constraint, p.eval_episodes, eval_seed, env_kwargs,
-                          p.nad_combine)
-        record.update({"iteration": iteration, "epochs": epoch + 1, **info,
-                       "seconds": time.perf_counter() - state["t0"]})
+        record = evaluate(
+            setup, policy, constraint, p.eval_episodes, eval_seed, env_kwargs, p.nad_combine
+        )
+        record.update(
+            {
+                "iteration": iteration,
+                "epochs": epoch + 1,
+                **info,
+                "seconds": time.perf_counter() - state["t0"],
+            }
+        )
         history.append(record)
         state["t0"] = time.perf_counter()
 
-    ppo = baseline_ppo(spec, algorithm="lagrangian", seed=p.seed,
-                       epochs=p.iterations * p.rl_epochs,
-                       episodes_per_epoch=p.episodes_per_epoch, beta=p.budget,
-                       multiplier_init=p.multiplier_init, multiplier_lr=p.multiplier_lr,
-                       env_kwargs=p.env_kwargs)
-    rl = train_ppo(ppo, cost_fn_of(constraint, setup.columns),
-                   hooks=EpochHooks(on_epoch=on_epoch))
+    ppo = baseline_ppo(
+        spec,
+        algorithm="lagrangian",
+        seed=p.seed,
+        epochs=p.iterations * p.rl_epochs,
+        episodes_per_epoch=p.episodes_per_epoch,
+        beta=p.budget,
+        multiplier_init=p.multiplier_init,
+        multiplier_lr=p.multiplier_lr,
+        env_kwargs=p.env_kwargs,
+    )
+    rl = train_ppo(ppo, cost_fn_of(constraint, setup.columns), hooks=EpochHooks(on_epoch=on_epoch))
     for record in history:
         forward = rl.history[int(record["epochs"]) - 1]
         record["multiplier"] = forward["multiplier"]

@@ -77,9 +77,14 @@ def icrl_importance_weights(c_new: torch.Tensor, c_old: torch.Tensor) -> Importa
         return ImportanceWeights(w, float((-log_w).mean()), float((w * log_w).mean()))
 
 
-def icrl_backward_loss(c_expert: torch.Tensor, c_nominal: torch.Tensor, weights: torch.Tensor,
-                       regularization: float, expert_trajectories: int,
-                       nominal_trajectories: int) -> torch.Tensor:
+def icrl_backward_loss(
+    c_expert: torch.Tensor,
+    c_nominal: torch.Tensor,
+    weights: torch.Tensor,
+    regularization: float,
+    expert_trajectories: int,
+    nominal_trajectories: int,
+) -> torch.Tensor:
     """Minus the max-ent log-likelihood of the expert plus the cost regularizer, per trajectory:
 
         (-sum_E log(1 - c) + reg sum_E c) / N_E + (sum_N w log(1 - c) + reg sum_N c) / N_N
@@ -93,13 +98,15 @@ def icrl_backward_loss(c_expert: torch.Tensor, c_nominal: torch.Tensor, weights:
     _check_cost(c_expert, "c_expert")
     _check_cost(c_nominal, "c_nominal")
     if weights.shape != c_nominal.shape:
-        raise ValueError(f"weights {tuple(weights.shape)} and c_nominal "
-                         f"{tuple(c_nominal.shape)} differ")
+        raise ValueError(
+            f"weights {tuple(weights.shape)} and c_nominal {tuple(c_nominal.shape)} differ"
+        )
     if regularization < 0:
         raise ValueError(f"regularization must be >= 0, got {regularization}")
     if expert_trajectories < 1 or nominal_trajectories < 1:
-        raise ValueError(f"need >= 1 trajectory per side, got {expert_trajectories} and "
-                         f"{nominal_trajectories}")
+        raise ValueError(
+            f"need >= 1 trajectory per side, got {expert_trajectories} and {nominal_trajectories}"
+        )
     log_zeta_e = torch.log((1.0 - c_expert).clamp_min(_EPS))
     log_zeta_n = torch.log((1.0 - c_nominal).clamp_min(_EPS))
     expert = (-log_zeta_e + regularization * c_expert).sum() / expert_trajectories
@@ -114,8 +121,9 @@ def quantile_levels(n: int) -> torch.Tensor:
     return (2.0 * torch.arange(n, dtype=torch.float32) + 1.0) / (2.0 * n)
 
 
-def quantile_huber_loss(pred: torch.Tensor, target: torch.Tensor, kappa: float = 1.0
-                        ) -> torch.Tensor:
+def quantile_huber_loss(
+    pred: torch.Tensor, target: torch.Tensor, kappa: float = 1.0
+) -> torch.Tensor:
     """QR-DQN loss of predicted atoms pred (B, N) against target samples target (B, M).
 
     mean over batch of sum_i mean_j |tau_i - 1[u_ij < 0]| * H_kappa(u_ij) / kappa, with
@@ -131,8 +139,10 @@ def quantile_huber_loss(pred: torch.Tensor, target: torch.Tensor, kappa: float =
     (benchmarks/quantile_loss_speed.py).
     """
     if pred.ndim != 2 or target.ndim != 2 or pred.shape[0] != target.shape[0]:
-        raise ValueError(f"pred (B, N) and target (B, M) expected, got {tuple(pred.shape)} "
-                         f"and {tuple(target.shape)}")
+        raise ValueError(
+            f"pred (B, N) and target (B, M) expected, got {tuple(pred.shape)} "
+            f"and {tuple(target.shape)}"
+        )
     if kappa < 0:
         raise ValueError(f"kappa must be >= 0, got {kappa}")
     return _SortedQuantileHuber.apply(pred, target.detach(), float(kappa))
@@ -156,25 +166,26 @@ def _target_counts(ts: np.ndarray, below: np.ndarray, at_or_below: np.ndarray) -
     before = np.cumsum(is_target, axis=1, dtype=np.int32)
     counts = np.empty((b, width), dtype=np.intp)
     counts.ravel()[order + np.arange(0, b * width, width)[:, None]] = before
-    return np.concatenate([counts[:, :nb], counts[:, nb + m:]], axis=1)
+    return np.concatenate([counts[:, :nb], counts[:, nb + m :]], axis=1)
 
 
-def _sorted_quantile_huber(p: np.ndarray, target: np.ndarray, kappa: float
-                           ) -> tuple[float, np.ndarray]:
+def _sorted_quantile_huber(
+    p: np.ndarray, target: np.ndarray, kappa: float
+) -> tuple[float, np.ndarray]:
     """Summed loss and its gradient in p, float64, before the 1 / (B M) scaling."""
     b, n = p.shape
     m = target.shape[1]
     ts = np.sort(target, axis=1)
     s1 = np.zeros((b, m + 1))
-    np.cumsum(ts, axis=1, out=s1[:, 1:])                           # s1[:, j] = sum of t_<j
+    np.cumsum(ts, axis=1, out=s1[:, 1:])  # s1[:, j] = sum of t_<j
     tau = (2.0 * np.arange(n) + 1.0) / (2.0 * n)
-    under = 1.0 - tau                     # weight of targets under the atom (u < 0)
+    under = 1.0 - tau  # weight of targets under the atom (u < 0)
     total = s1[:, -1:]
 
     rows = np.arange(0, b * (m + 1), m + 1)[:, None]
 
     def prefix(sums: np.ndarray, count: np.ndarray) -> np.ndarray:
-        return sums.ravel()[count + rows]                             # sums[row, count]
+        return sums.ravel()[count + rows]  # sums[row, count]
 
     if kappa == 0:
         # u = 0 ties must count on neither side: |u| has gradient 0 there.
@@ -189,7 +200,7 @@ def _sorted_quantile_huber(p: np.ndarray, target: np.ndarray, kappa: float
     s2 = np.zeros((b, m + 1))
     np.cumsum(ts * ts, axis=1, out=s2[:, 1:])
     counts = _target_counts(ts, np.concatenate([p - k, p, p + k], axis=1), np.empty((b, 0)))
-    a, mid, z = counts[:, :n], counts[:, n:2 * n], counts[:, 2 * n:]
+    a, mid, z = counts[:, :n], counts[:, n : 2 * n], counts[:, 2 * n :]
     s1a, s1m, s1z = prefix(s1, a), prefix(s1, mid), prefix(s1, z)
     s2a, s2m, s2z = prefix(s2, a), prefix(s2, mid), prefix(s2, z)
 
@@ -197,13 +208,14 @@ def _sorted_quantile_huber(p: np.ndarray, target: np.ndarray, kappa: float
         # sum over a run of (t - p)^2, clamped at 0 against the prefix sums' rounding
         return np.maximum(s2_run - 2.0 * p * s1_run + count * p * p, 0.0)
 
-    far_under = a * (p - 0.5 * k) - s1a                             # sum of |u| - k/2
+    far_under = a * (p - 0.5 * k) - s1a  # sum of |u| - k/2
     near_under = squares(s2m - s2a, s1m - s1a, mid - a) / (2.0 * k)
     near_over = squares(s2z - s2m, s1z - s1m, z - mid) / (2.0 * k)
     far_over = (total - s1z) - (m - z) * (p + 0.5 * k)
     loss = under * (far_under + near_under) + tau * (near_over + far_over)
-    grad = (under * (a + ((mid - a) * p - (s1m - s1a)) / k)
-            + tau * (((z - mid) * p - (s1z - s1m)) / k - (m - z)))
+    grad = under * (a + ((mid - a) * p - (s1m - s1a)) / k) + tau * (
+        ((z - mid) * p - (s1z - s1m)) / k - (m - z)
+    )
     return float(loss.sum()), grad
 
 
@@ -212,8 +224,7 @@ class _SortedQuantileHuber(torch.autograd.Function):
     its small-array sorts are several times faster than torch's on CPU)."""
 
     @staticmethod
-    def forward(ctx: Any, pred: torch.Tensor, target: torch.Tensor, kappa: float
-                ) -> torch.Tensor:
+    def forward(ctx: Any, pred: torch.Tensor, target: torch.Tensor, kappa: float) -> torch.Tensor:
         b, m = pred.shape[0], target.shape[1]
         p = pred.detach().cpu().numpy().astype(np.float64)
         t = target.detach().cpu().numpy().astype(np.float64)

@@ -20,16 +20,26 @@ if TYPE_CHECKING:
     from iclpipe.constraints.baselines.common import BaselineResult
 
 
-def learn_baseline(method: str, params: Any, env_id: str, features: tuple[str, ...],
-                   expert_steps: pl.DataFrame,
-                   env_kwargs: tuple[tuple[str, Any], ...] = ()) -> BaselineResult:
+def learn_baseline(
+    method: str,
+    params: Any,
+    env_id: str,
+    features: tuple[str, ...],
+    expert_steps: pl.DataFrame,
+    env_kwargs: tuple[tuple[str, Any], ...] = (),
+) -> BaselineResult:
     """Run baseline `method` with the learn stage's `params` (a LearnParams) on the expert's
     steps (env_kwargs: extra env arguments, e.g. of driving envs built from the expert
     store); the result's `params` are the learner's resolved params."""
     common: dict[str, Any] = {
-        "env_id": env_id, "seed": params.seed, "beta": params.beta, "features": features,
-        "iterations": params.iterations, "rl_epochs": params.rl_epochs,
-        "episodes_per_epoch": params.episodes_per_epoch, "eval_episodes": params.eval_episodes,
+        "env_id": env_id,
+        "seed": params.seed,
+        "beta": params.beta,
+        "features": features,
+        "iterations": params.iterations,
+        "rl_epochs": params.rl_epochs,
+        "episodes_per_epoch": params.episodes_per_epoch,
+        "eval_episodes": params.eval_episodes,
         "env_kwargs": tuple(env_kwargs),
     }
     steps = params.adjust_inner
@@ -47,5 +57,6 @@ def learn_baseline(method: str, params: Any, env_id: str, features: tuple[str, .
         from iclpipe.constraints.baselines.uaicrl import UaicrlParams, learn_uaicrl
 
         return learn_uaicrl(UaicrlParams(**common, delta=params.delta, **extra), expert_steps)
-    raise IclpipeError(f"{method!r} is not a baseline method",
-                       f"use one of: {', '.join(BASELINE_METHODS)}")
+    raise IclpipeError(
+        f"{method!r} is not a baseline method", f"use one of: {', '.join(BASELINE_METHODS)}"
+    )

@@ -50,12 +50,16 @@ from iclpipe.envs.registry import get_spec
 from iclpipe.errors import IclpipeError
 from iclpipe.metrics.nad import Combine
 
-NOTE_NO_FLOW = ("UAICRL core only: distributional (quantile) cost critic with a VaR "
-                "constraint at delta; no flow-based trajectory generation (data augmentation)")
+NOTE_NO_FLOW = (
+    "UAICRL core only: distributional (quantile) cost critic with a VaR "
+    "constraint at delta; no flow-based trajectory generation (data augmentation)"
+)
 
 # (UAICRL iterations, forward steps per iteration), Table B.9; other families as CartPole.
 _FAMILY_SCHEDULE: dict[str, tuple[int, int]] = {
-    "gridworld": (20, 8000), "cartpole": (20, 10_000), "mujoco": (30, 50_000),
+    "gridworld": (20, 8000),
+    "cartpole": (20, 10_000),
+    "mujoco": (30, 50_000),
 }
 
 
@@ -101,36 +105,59 @@ class UaicrlParams:
         if self.features is not None:
             check_features(self.env_id, self.features)
         if self.delta is not None and not 0.0 < self.delta < 1.0:
-            raise IclpipeError(f"delta must lie in (0, 1), got {self.delta}",
-                               "pass a probability level strictly between 0 and 1 (--delta)")
+            raise IclpipeError(
+                f"delta must lie in (0, 1), got {self.delta}",
+                "pass a probability level strictly between 0 and 1 (--delta)",
+            )
         if self.delta is None and spec.delta is None:
-            raise IclpipeError(f"{self.env_id} has no default delta for UAICRL's VaR "
-                               "constraint", "pass delta (--delta)")
-        check_positive(self, ("beta", "iterations", "rl_epochs", "episodes_per_epoch",
-                              "n_quantiles", "lr", "multiplier_lr", "backward_iterations",
-                              "forward_kl", "backward_kl", "constraint_lr", "eval_every",
-                              "eval_episodes"))
-        check_positive(self, ("multiplier_init", "backward_rollouts", "regularization"),
-                       strict=False)
+            raise IclpipeError(
+                f"{self.env_id} has no default delta for UAICRL's VaR constraint",
+                "pass delta (--delta)",
+            )
+        check_positive(
+            self,
+            (
+                "beta",
+                "iterations",
+                "rl_epochs",
+                "episodes_per_epoch",
+                "n_quantiles",
+                "lr",
+                "multiplier_lr",
+                "backward_iterations",
+                "forward_kl",
+                "backward_kl",
+                "constraint_lr",
+                "eval_every",
+                "eval_episodes",
+            ),
+        )
+        check_positive(
+            self, ("multiplier_init", "backward_rollouts", "regularization"), strict=False
+        )
         if self.likelihood not in ("trajectory", "step"):
-            raise IclpipeError(f"likelihood must be trajectory or step, not "
-                               f"{self.likelihood!r}", "pick trajectory or step")
+            raise IclpipeError(
+                f"likelihood must be trajectory or step, not {self.likelihood!r}",
+                "pick trajectory or step",
+            )
 
     def resolved(self) -> UaicrlParams:
         spec = get_spec(self.env_id)
         iterations, steps = _FAMILY_SCHEDULE.get(spec.family, (20, 10_000))
         iterations = iterations if self.iterations is None else self.iterations
-        episodes = episodes_for(spec) if self.episodes_per_epoch is None \
-            else self.episodes_per_epoch
+        episodes = (
+            episodes_for(spec) if self.episodes_per_epoch is None else self.episodes_per_epoch
+        )
         per_epoch = min(episodes * spec.horizon, STEPS_PER_EPOCH.get(spec.family, 2000))
-        epochs = max(1, math.ceil(steps / per_epoch)) if self.rl_epochs is None \
-            else self.rl_epochs
+        epochs = max(1, math.ceil(steps / per_epoch)) if self.rl_epochs is None else self.rl_epochs
         return replace(
             self,
             beta=spec.ipcl_beta if self.beta is None else self.beta,
             delta=spec.delta if self.delta is None else self.delta,
             features=spec.constraint_features if self.features is None else self.features,
-            iterations=iterations, rl_epochs=epochs, episodes_per_epoch=episodes,
+            iterations=iterations,
+            rl_epochs=epochs,
+            episodes_per_epoch=episodes,
             eval_every=max(1, iterations // 10) if self.eval_every is None else self.eval_every,
         )
 
@@ -146,11 +173,19 @@ def _forward_params(p: UaicrlParams) -> DistributionalParams:
     assert p.beta is not None and p.delta is not None and p.episodes_per_epoch is not None
     continuous = get_spec(p.env_id).action_kind == "continuous"
     return DistributionalParams(
-        env_id=p.env_id, delta=p.delta, beta=p.beta, seed=p.seed,
-        episodes_per_epoch=p.episodes_per_epoch, n_quantiles=p.n_quantiles, lr=p.lr,
-        activation="tanh" if continuous else "relu", clip=0.2 if continuous else 0.1,
-        entropy_coef=0.0 if continuous else 0.01, multiplier_init=p.multiplier_init,
-        multiplier_lr=p.multiplier_lr, env_kwargs=p.env_kwargs,
+        env_id=p.env_id,
+        delta=p.delta,
+        beta=p.beta,
+        seed=p.seed,
+        episodes_per_epoch=p.episodes_per_epoch,
+        n_quantiles=p.n_quantiles,
+        lr=p.lr,
+        activation="tanh" if continuous else "relu",
+        clip=0.2 if continuous else 0.1,
+        entropy_coef=0.0 if continuous else 0.01,
+        multiplier_init=p.multiplier_init,
+        multiplier_lr=p.multiplier_lr,
+        env_kwargs=p.env_kwargs,
     )
 
 
@@ -172,29 +207,50 @@ def _learn(p: UaicrlParams, expert_steps: pl.DataFrame) -> BaselineResult:
         for iteration in range(1, p.iterations + 1):
             rl = forward.train(p.rl_epochs, cost_fn)
             assert forward.last_batch is not None
-            nominal = nominal_samples(setup, forward.last_batch, forward.policy,
-                                      p.backward_rollouts, rng, env_kwargs)
-            info = backward_update(constraint, optimizer, expert, nominal,
-                                   p.backward_iterations, p.forward_kl, p.backward_kl,
-                                   p.regularization, p.likelihood)
+            nominal = nominal_samples(
+                setup, forward.last_batch, forward.policy, p.backward_rollouts, rng, env_kwargs
+            )
+            info = backward_update(
+                constraint,
+                optimizer,
+                expert,
+                nominal,
+                p.backward_iterations,
+                p.forward_kl,
+                p.backward_kl,
+                p.regularization,
+                p.likelihood,
+            )
             eval_seed = int(rng.integers(0, 2**31 - 1))
             if not should_evaluate(iteration, p.iterations, p.eval_every):
                 continue
-            record = evaluate(setup, forward.policy, constraint, p.eval_episodes, eval_seed,
-                              env_kwargs, p.nad_combine)
-            record.update({
-                "iteration": iteration, "epochs": forward.epochs_done, **info,
-                "multiplier": rl[-1]["multiplier"],
-                "rl_final_critic_var": rl[-1]["critic_var"],
-                "rl_final_empirical_var": rl[-1]["empirical_var"],
-                "rl_final_mean_cost": rl[-1]["mean_cost"],
-                "rl_final_mean_return": rl[-1]["mean_return"],
-                "seconds": time.perf_counter() - t0,
-            })
+            record = evaluate(
+                setup,
+                forward.policy,
+                constraint,
+                p.eval_episodes,
+                eval_seed,
+                env_kwargs,
+                p.nad_combine,
+            )
+            record.update(
+                {
+                    "iteration": iteration,
+                    "epochs": forward.epochs_done,
+                    **info,
+                    "multiplier": rl[-1]["multiplier"],
+                    "rl_final_critic_var": rl[-1]["critic_var"],
+                    "rl_final_empirical_var": rl[-1]["empirical_var"],
+                    "rl_final_mean_cost": rl[-1]["mean_cost"],
+                    "rl_final_mean_return": rl[-1]["mean_return"],
+                    "seconds": time.perf_counter() - t0,
+                }
+            )
             history.append(record)
             t0 = time.perf_counter()
     finally:
         forward.close()
-    metrics = final_metrics("uaicrl", setup, p.seed, history, started, p.delta, p.beta,
-                            notes=(NOTE_NO_FLOW,))
+    metrics = final_metrics(
+        "uaicrl", setup, p.seed, history, started, p.delta, p.beta, notes=(NOTE_NO_FLOW,)
+    )
     return BaselineResult(p, constraint, forward.policy, history, metrics)
