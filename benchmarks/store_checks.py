@@ -4,20 +4,20 @@
     python benchmarks/store_checks.py [--cache DIR] [--recordings 10] [--vehicles 300] [--repeat 7]
 
 1. Ingest (`ingest highd --jobs 1`) with checksums (sha256 of every file as it is written,
-   Parquet page CRCs) and without (the writer's private switch off); the sha256 of the written
-   files, and a Parquet write of the steps with and without page CRCs, are also timed on their
-   own.
+   Parquet page CRCs) and without (the writer's private switch off). The sha256 of the written
+   files, and `write_store` of the same data (no CSV parsing) with and without checksums, are
+   also timed on their own.
 2. `select-features` (KS2ST, every shared state and action feature) of the store against a
    second store of the same recordings: with the fast check on opening and with it switched
-   off; and, to show what verifying page checksums on the read costs, with the steps read by
-   polars' `scan_parquet` (no page checksums) instead. The fast check of both stores is also
+   off; and, to show what the reader's sha256 of each part file before decoding it costs, with
+   the steps read by a bare `scan_parquet` instead. The fast check of both stores is also
    timed on its own.
 
 Variants run round-robin, `--repeat` times each, so a change in machine load hits all alike;
 each is reported as its best wall and CPU time (all threads of this process) and its median
 wall time. On a machine busier than its cores the difference of two whole runs is mostly noise
 (the checks are a few per cent of a run that varies by tens of per cent); the parts timed on
-their own (the sha256, the fast check) are the steady measure. Goal for the checksum and
+their own (the sha256, write_store, the fast check) are the steady measure. Goal for the checksum and
 fast-check ratios: under 5%.
 The recordings are generated once into the cache folder (about 10 s each at 300 vehicles).
 """
@@ -25,7 +25,6 @@ The recordings are generated once into the cache folder (about 10 s each at 300 
 from __future__ import annotations
 
 import argparse
-import io
 import os
 import shutil
 import statistics
@@ -35,13 +34,12 @@ from collections.abc import Callable, Sequence
 from pathlib import Path
 
 import polars as pl
-import pyarrow.parquet as pq
 
 from iclpipe.features.selection import FeatureSelectionParams, select_features
 from iclpipe.ingest.highd import HighDIngestParams, ingest_highd
 from iclpipe.ingest.synthetic_highd import HighDSynthParams, synth_highd
 from iclpipe.provenance import sha256_file
-from iclpipe.store import Store, read_info
+from iclpipe.store import Store, StoreBatch, read_info, write_store
 from iclpipe.store import reader as store_reader
 from iclpipe.store import writer as store_writer
 from iclpipe.store.integrity import fast_check
@@ -128,16 +126,31 @@ def main() -> None:
         files = [out / EPISODES_FILE, *(out / p for p in info.parts)]
         size = sum(f.stat().st_size for f in files)
         hashing = _round_robin({"sha256 of the files": lambda: [sha256_file(f) for f in files]}, 3)
-        table = pq.read_table(files[1])
-        groups = max(1, table.num_rows // pq.read_metadata(files[1]).num_row_groups)
+        source = Store(out)
+        batch = StoreBatch(source.steps(), source.episodes())
+        written = Path(tmp) / "written"
 
-        def parquet(crc: bool) -> Callable[[], object]:
-            return lambda: pq.write_table(
-                table, io.BytesIO(), row_group_size=groups, write_page_checksum=crc
-            )
+        def write(checksums: bool) -> Callable[[], object]:
+            def go() -> object:
+                store_writer._checksums = checksums
+                try:
+                    return write_store(
+                        written,
+                        batch,
+                        features=info.features,
+                        provenance=info.provenance,
+                        has_reward=info.has_reward,
+                        has_cost=info.has_cost,
+                        episode_columns=info.episode_columns,
+                        force=True,
+                    )
+                finally:
+                    store_writer._checksums = True
 
-        crcs = _round_robin(
-            {"Parquet write, page CRCs": parquet(True), "Parquet write, none": parquet(False)},
+            return go
+
+        writes = _round_robin(
+            {"write_store, checksums": write(True), "write_store, no checksums": write(False)},
             args.repeat,
         )
 
@@ -148,15 +161,15 @@ def main() -> None:
         checked = store_reader.check_store
         checked_steps = store_reader.Store.steps
 
-        def polars_steps(
+        def unhashed_steps(
             self: Store, episodes: Sequence[int] | None = None, columns: Sequence[str] | None = None
         ) -> pl.DataFrame:
             return self.scan_steps(episodes, columns).collect()
 
-        def selection(check: bool, crc: bool) -> Callable[[], object]:
+        def selection(check: bool, hashed: bool) -> Callable[[], object]:
             def go() -> object:
                 store_reader.check_store = checked if check else (lambda root, info: None)
-                store_reader.Store.steps = checked_steps if crc else polars_steps
+                store_reader.Store.steps = checked_steps if hashed else unhashed_steps
                 try:
                     return select_features(sel)
                 finally:
@@ -170,7 +183,7 @@ def main() -> None:
             {
                 "select-features (as shipped)": selection(True, True),
                 "  fast check off": selection(False, True),
-                "  fast check off, polars read": selection(False, False),
+                "  fast check off, no hash on read": selection(False, False),
             },
             args.repeat,
         )
@@ -191,7 +204,7 @@ def main() -> None:
         f"store: {info.episodes:,} episodes, {info.steps:,} steps, {len(info.parts)} part "
         f"file(s), {size / 2**20:.1f} MiB; select-features ranks {len(features)} features"
     )
-    for timing in (ingests, hashing, crcs, selections, fast):
+    for timing in (ingests, hashing, writes, selections, fast):
         for name, runs in timing.items():
             print(_line(name, runs))
     base_ingest = _best(ingests["ingest, no checksums"])
@@ -206,8 +219,8 @@ def main() -> None:
     print(_ratio("ratio sha256 alone / ingest", _best(hashing["sha256 of the files"]), base_ingest))
     print(
         _ratio(
-            "ratio page CRCs alone / ingest",
-            _diff(crcs["Parquet write, page CRCs"], crcs["Parquet write, none"]),
+            "ratio checksums in write_store alone / ingest",
+            _diff(writes["write_store, checksums"], writes["write_store, no checksums"]),
             base_ingest,
         )
     )
@@ -227,9 +240,9 @@ def main() -> None:
     )
     print(
         _ratio(
-            "ratio pyarrow+CRC read vs polars read",
-            _diff(selections["  fast check off"], selections["  fast check off, polars read"]),
-            _best(selections["  fast check off, polars read"]),
+            "ratio sha256 on read / select-features",
+            _diff(selections["  fast check off"], selections["  fast check off, no hash on read"]),
+            _best(selections["  fast check off, no hash on read"]),
         )
     )
 

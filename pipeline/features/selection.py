@@ -93,11 +93,18 @@ class FeatureSelectionParams:
         if self.features is not None:
             object.__setattr__(self, "features", tuple(self.features))
             if not self.features:
-                raise IclpipeError("features is an empty list", "name at least one feature, or leave it out to use all shared ones")
+                raise IclpipeError(
+                    "features is an empty list",
+                    "name at least one feature, or leave it out to use all shared ones",
+                )
         if self.method not in METHODS:
-            raise IclpipeError(f"method {self.method!r} is not known", f"use one of {', '.join(METHODS)}")
+            raise IclpipeError(
+                f"method {self.method!r} is not known", f"use one of {', '.join(METHODS)}"
+            )
         if not (isinstance(self.alpha, int | float) and 0.0 < float(self.alpha) < 1.0):
-            raise IclpipeError(f"alpha = {self.alpha!r} is outside (0, 1)", "use a level such as 0.01 or 0.05")
+            raise IclpipeError(
+                f"alpha = {self.alpha!r} is outside (0, 1)", "use a level such as 0.01 or 0.05"
+            )
         if isinstance(self.bins, str):
             if self.bins != "raw":
                 raise IclpipeError(f"bins = {self.bins!r}", "use a whole number >= 2 or `raw`")
@@ -111,25 +118,40 @@ class FeatureSelectionParams:
                 "use --method ks2st with --with-icl",
             )
         if self.with_icl and not self.env:
-            raise IclpipeError("with_icl needs the environment the ICL rounds train in", "pass --env ENV")
+            raise IclpipeError(
+                "with_icl needs the environment the ICL rounds train in", "pass --env ENV"
+            )
         if self.until is not None:
             object.__setattr__(self, "until", tuple(self.until))
             if not self.until:
-                raise IclpipeError("until is an empty list", "name the features to stop at, or leave it out")
+                raise IclpipeError(
+                    "until is an empty list", "name the features to stop at, or leave it out"
+                )
             if not self.with_icl:
-                raise IclpipeError("until applies to the ICL rounds only", "add --with-icl, or leave --until out")
+                raise IclpipeError(
+                    "until applies to the ICL rounds only", "add --with-icl, or leave --until out"
+                )
         if self.full_order and not self.with_icl:
-            raise IclpipeError("full_order applies to the ICL rounds only", "add --with-icl, or leave --full-order out")
+            raise IclpipeError(
+                "full_order applies to the ICL rounds only",
+                "add --with-icl, or leave --full-order out",
+            )
         for name in ("icl_iterations", "icl_rl_epochs", "icl_episodes", "icl_mixture_trajectories"):
             value = getattr(self, name)
-            if value is not None and (isinstance(value, bool) or not isinstance(value, int) or value < 1):
-                raise IclpipeError(f"{name} = {value!r}", "use a whole number >= 1, or leave it out")
+            if value is not None and (
+                isinstance(value, bool) or not isinstance(value, int) or value < 1
+            ):
+                raise IclpipeError(
+                    f"{name} = {value!r}", "use a whole number >= 1, or leave it out"
+                )
 
 
 class IclTrainer(Protocol):
     """Trains ICL on `selected` features and returns rollouts of the constrained agent."""
 
-    def __call__(self, params: FeatureSelectionParams, selected: tuple[str, ...]) -> pl.DataFrame: ...
+    def __call__(
+        self, params: FeatureSelectionParams, selected: tuple[str, ...]
+    ) -> pl.DataFrame: ...
 
 
 _icl_trainer: IclTrainer | None = None
@@ -160,7 +182,9 @@ def _trainer_sampler(params: FeatureSelectionParams, features: list[str]) -> Nom
     return sample
 
 
-def resolve_features(expert: Store, nominal: Store, requested: tuple[str, ...] | None, method: str) -> tuple[list[str], list[str]]:
+def resolve_features(
+    expert: Store, nominal: Store, requested: tuple[str, ...] | None, method: str
+) -> tuple[list[str], list[str]]:
     """The features to rank and a list of notes (e.g. features left out and why)."""
     ex = {f.name: f for f in expert.features}
     no = {f.name: f for f in nominal.features}
@@ -170,16 +194,25 @@ def resolve_features(expert: Store, nominal: Store, requested: tuple[str, ...] |
     )
     notes: list[str] = []
     if requested is None:
-        names = [n for n in expert.feature_names(("state", "action")) if n in no and no[n].role in ("state", "action")]
+        names = [
+            n
+            for n in expert.feature_names(("state", "action"))
+            if n in no and no[n].role in ("state", "action")
+        ]
         if not names:
-            raise IclpipeError("the expert and nominal stores share no state or action feature", has)
+            raise IclpipeError(
+                "the expert and nominal stores share no state or action feature", has
+            )
         if method == "ks2st":
             strings = [n for n in names if ex[n].dtype == "string" or no[n].dtype == "string"]
             names = [n for n in names if n not in strings]
             if strings:
                 notes.append(f"left out string features (no order for KS): {', '.join(strings)}")
             if not names:
-                raise IclpipeError("the shared features are all strings, which KS2ST cannot rank", "use an MI method, e.g. --method cmim")
+                raise IclpipeError(
+                    "the shared features are all strings, which KS2ST cannot rank",
+                    "use an MI method, e.g. --method cmim",
+                )
     else:
         names = list(dict.fromkeys(requested))
         missing = [n for n in names if n not in ex or n not in no]
@@ -188,7 +221,10 @@ def resolve_features(expert: Store, nominal: Store, requested: tuple[str, ...] |
         if method == "ks2st":
             strings = [n for n in names if ex[n].dtype == "string" or no[n].dtype == "string"]
             if strings:
-                raise IclpipeError(f"feature(s) {', '.join(strings)} are strings, which KS2ST cannot rank", "leave them out or use an MI method")
+                raise IclpipeError(
+                    f"feature(s) {', '.join(strings)} are strings, which KS2ST cannot rank",
+                    "leave them out or use an MI method",
+                )
     for n in names:
         if (ex[n].dtype == "string") != (no[n].dtype == "string"):
             raise IclpipeError(
@@ -203,17 +239,25 @@ def _table(df: pl.DataFrame) -> Table:
     for name in df.columns:
         s = df[name]
         null = s.is_null().to_numpy() if s.null_count() else None
-        filled = s if null is None else s.fill_null(False if s.dtype == pl.Boolean else "" if s.dtype == pl.String else 0)
+        filled = (
+            s
+            if null is None
+            else s.fill_null(False if s.dtype == pl.Boolean else "" if s.dtype == pl.String else 0)
+        )
         out[name] = Column(filled.to_numpy(), null)
     return out
 
 
 def load_table(store: Store, features: list[str], role: str) -> Table:
     if store.info.steps == 0:
-        raise IclpipeError(f"the {role} store {store.path} has no steps", "ingest data into it first")
+        raise IclpipeError(
+            f"the {role} store {store.path} has no steps", "ingest data into it first"
+        )
     df = store.steps(columns=features)
     if df.height == 0:
-        raise IclpipeError(f"the {role} store {store.path} has no steps", "ingest data into it first")
+        raise IclpipeError(
+            f"the {role} store {store.path} has no steps", "ingest data into it first"
+        )
     nulls = [n for n in features if df[n].null_count() == df.height]
     if nulls:
         raise IclpipeError(
@@ -227,7 +271,10 @@ def table_from_frame(df: pl.DataFrame, features: list[str]) -> Table:
     """A table of the given features of a steps frame (nominal data from a trainer)."""
     missing = [f for f in features if f not in df.columns]
     if missing:
-        raise IclpipeError(f"nominal rollouts lack feature(s) {', '.join(missing)}", "the ICL trainer must return every ranked feature")
+        raise IclpipeError(
+            f"nominal rollouts lack feature(s) {', '.join(missing)}",
+            "the ICL trainer must return every ranked feature",
+        )
     return _table(df.select(features))
 
 
@@ -240,35 +287,53 @@ class RankEntry:
     p_value: float | None
 
 
-def _ks_entries(expert: Table, nominal: Table, features: list[str]) -> tuple[list[RankEntry], dict[str, Any]]:
+def _ks_entries(
+    expert: Table, nominal: Table, features: list[str]
+) -> tuple[list[RankEntry], dict[str, Any]]:
     xs = [expert[f].values[expert[f].present()] for f in features]
     ys = [nominal[f].values[nominal[f].present()] for f in features]
     results = ks_2samp_many(xs, ys, workers=default_workers())
-    order = sorted(range(len(features)), key=lambda k: (results[k].p_value, -results[k].statistic, k))
+    order = sorted(
+        range(len(features)), key=lambda k: (results[k].p_value, -results[k].statistic, k)
+    )
     entries = [
-        RankEntry(r + 1, features[k], None, results[k].statistic, results[k].p_value) for r, k in enumerate(order)
+        RankEntry(r + 1, features[k], None, results[k].statistic, results[k].p_value)
+        for r, k in enumerate(order)
     ]
     details = {
-        features[k]: {"n_expert": results[k].n_x, "n_nominal": results[k].n_y, "p_value_method": "exact" if results[k].exact else "asymptotic"}
+        features[k]: {
+            "n_expert": results[k].n_x,
+            "n_nominal": results[k].n_y,
+            "p_value_method": "exact" if results[k].exact else "asymptotic",
+        }
         for k in range(len(features))
     }
     return entries, details
 
 
-def _mi_entries(expert: Table, nominal: Table, features: list[str], method: str, bins: int | str) -> tuple[list[RankEntry], dict[str, Any]]:
+def _mi_entries(
+    expert: Table, nominal: Table, features: list[str], method: str, bins: int | str
+) -> tuple[list[RankEntry], dict[str, Any]]:
     codes, cards, details = [], [], {}
     for f in features:
         e, n = expert[f], nominal[f]
         values = np.concatenate((e.values, n.values))
         null = np.concatenate((~e.present(), ~n.present()))
-        d = discretize(values, null if null.any() else None, bins if isinstance(bins, int) else "raw")
+        d = discretize(
+            values, null if null.any() else None, bins if isinstance(bins, int) else "raw"
+        )
         codes.append(d.codes)
         cards.append(d.cardinality)
         details[f] = {"symbols": d.cardinality, "discretization": d.how}
     n_e = len(next(iter(expert.values())))
-    y = np.concatenate((np.zeros(n_e, dtype=np.int64), np.ones(len(next(iter(nominal.values()))), dtype=np.int64)))
+    y = np.concatenate(
+        (np.zeros(n_e, dtype=np.int64), np.ones(len(next(iter(nominal.values()))), dtype=np.int64))
+    )
     ranking = rank_mi(SymbolData(np.vstack(codes), np.array(cards, dtype=np.int64), y), method)
-    entries = [RankEntry(r + 1, features[k], s, None, None) for r, (k, s) in enumerate(zip(ranking.order, ranking.scores, strict=True))]
+    entries = [
+        RankEntry(r + 1, features[k], s, None, None)
+        for r, (k, s) in enumerate(zip(ranking.order, ranking.scores, strict=True))
+    ]
     return entries, details
 
 
@@ -305,7 +370,9 @@ def _check_env_features(env: str, features: list[str]) -> None:
         )
 
 
-def rank_features(params: FeatureSelectionParams, *, sampler: NominalSampler | None = None) -> tuple[dict[str, Any], Table, Table]:
+def rank_features(
+    params: FeatureSelectionParams, *, sampler: NominalSampler | None = None
+) -> tuple[dict[str, Any], Table, Table]:
     """The ranking object (see `select_features`) and the expert and nominal tables it used.
 
     `sampler` replaces the registered ICL trainer for `with_icl` (tests, custom pipelines).
@@ -324,14 +391,23 @@ def rank_features(params: FeatureSelectionParams, *, sampler: NominalSampler | N
     details: dict[str, Any]
     if params.method == "ks2st" and params.with_icl:
         picks: list[Pick] = rank_with_resampling(
-            expert, nominal, features, _discrete(expert_store, features),
+            expert,
+            nominal,
+            features,
+            _discrete(expert_store, features),
             sampler if sampler is not None else _trainer_sampler(params, features),
-            limit=params.max_features, workers=default_workers(), until=params.until,
+            limit=params.max_features,
+            workers=default_workers(),
+            until=params.until,
             stop_above=None if params.full_order else params.alpha,
         )
-        entries = [RankEntry(r + 1, p.feature, None, p.statistic, p.p_value) for r, p in enumerate(picks)]
+        entries = [
+            RankEntry(r + 1, p.feature, None, p.statistic, p.p_value) for r, p in enumerate(picks)
+        ]
         details = {p.feature: {"cells": p.n_cells, "round": p.round} for p in picks}
-        notes.append("with ICL: each statistic is the candidate's worst cell given the features picked before it")
+        notes.append(
+            "with ICL: each statistic is the candidate's worst cell given the features picked before it"
+        )
     elif params.method == "ks2st":
         entries, details = _ks_entries(expert, nominal, features)
     else:
@@ -339,7 +415,9 @@ def rank_features(params: FeatureSelectionParams, *, sampler: NominalSampler | N
     ks = params.method == "ks2st"
     n_e, n_n = expert_store.info.steps, nominal_store.info.steps
     if ks:
-        notes.append(f"standard rejection threshold at alpha={params.alpha}: D > {rejection_threshold(params.alpha, n_e, n_n):.6g} for all rows")
+        notes.append(
+            f"standard rejection threshold at alpha={params.alpha}: D > {rejection_threshold(params.alpha, n_e, n_n):.6g} for all rows"
+        )
         notes.append(DEPENDENCE_NOTE)
     result: dict[str, Any] = {
         "method": params.method,
@@ -355,19 +433,34 @@ def rank_features(params: FeatureSelectionParams, *, sampler: NominalSampler | N
         "with_icl": params.with_icl,
         "nulls": KS_NULLS if ks else MI_NULLS,
         "stop_rule": (
-            f"selection stops at the first feature with p-value > {params.alpha}" if ks
+            f"selection stops at the first feature with p-value > {params.alpha}"
+            if ks
             else "selection stops at the first feature whose criterion value is <= 0"
-        ) + (f", and after {params.max_features} features" if params.max_features else "")
-        + (f"; the ICL rounds stop once {', '.join(params.until)} are picked" if params.until else "")
-        + ("; the ICL rounds stop at the first pick with p-value > alpha, whose round orders the rest"
-           if params.with_icl and not params.full_order else ""),
+        )
+        + (f", and after {params.max_features} features" if params.max_features else "")
+        + (
+            f"; the ICL rounds stop once {', '.join(params.until)} are picked"
+            if params.until
+            else ""
+        )
+        + (
+            "; the ICL rounds stop at the first pick with p-value > alpha, whose round orders the rest"
+            if params.with_icl and not params.full_order
+            else ""
+        ),
         "notes": notes,
         "features": details,
     }
     return {**result, "details": extra}, expert, nominal
 
 
-def select_features(params: FeatureSelectionParams, out: Path | None = None, *, force: bool = False, sampler: NominalSampler | None = None) -> dict[str, Any]:
+def select_features(
+    params: FeatureSelectionParams,
+    out: Path | None = None,
+    *,
+    force: bool = False,
+    sampler: NominalSampler | None = None,
+) -> dict[str, Any]:
     """Rank the features; with `out`, also write out/ranking.json and out/ecdf.png atomically.
 
     Returns {"method", "alpha", "bins", "n_expert", "n_nominal", "ranking": [{"rank",
@@ -384,5 +477,7 @@ def select_features(params: FeatureSelectionParams, out: Path | None = None, *, 
         top = [e["feature"] for e in result["ranking"][:TOP_FIGURE]]
         with atomic_dir(out, replace=force, kind="ranking", inputs=input_paths(params)) as tmp:
             (tmp / "ranking.json").write_text(json.dumps(result, indent=2) + "\n", encoding="utf-8")
-            plot_ecdfs(tmp / "ecdf.png", expert, nominal, top, title=f"{params.method}: expert vs nominal")
+            plot_ecdfs(
+                tmp / "ecdf.png", expert, nominal, top, title=f"{params.method}: expert vs nominal"
+            )
     return result

@@ -234,7 +234,7 @@ def fast_check(root: Path, info: StoreInfo) -> FastResult:
         if rel == EPISODES_FILE:
             episode_rows = meta.num_rows
             if rec is not None and size == rec.size and sha256_file(path) != rec.sha256:
-                failures.append(_hash_failure(rel))
+                failures.append(hash_failure(rel))
             want = set(info.episode_dtypes())
             missing = sorted(want - set(schema.names))
             extra = sorted(set(schema.names) - want)
@@ -285,7 +285,8 @@ def fast_check(root: Path, info: StoreInfo) -> FastResult:
     return FastResult(failures, warnings, readable, schema_ok)
 
 
-def _hash_failure(rel: str) -> Failure:
+def hash_failure(rel: str) -> Failure:
+    """The failure of a file whose bytes no longer hash to the sha256 info.json records."""
     return Failure(
         "files-sha256",
         rel,
@@ -335,7 +336,7 @@ def deep_failures(root: Path, info: StoreInfo) -> list[Failure]:
             out.append(Failure("files-present", rel, f"cannot be read ({e.strerror or e})"))
             continue
         if digest != rec.sha256:
-            out.append(_hash_failure(rel))
+            out.append(hash_failure(rel))
     return out
 
 

@@ -1,11 +1,12 @@
 """Reader of trajectory stores: checked on opening, damaged files fail as two-part errors.
 
 Opening a store runs the fast integrity check (`iclpipe.store.integrity`). The eager reads
-(`steps`, `episodes`, `iter_episodes`, `head`) go through pyarrow with Parquet page checksums
-verified, so a changed byte in a data page the read touches is an error naming the file rather
-than a wrong value, and no damaged file can abort the process; every read error becomes an
-`IclpipeError`. `scan_steps`/`scan_episodes` are polars lazy scans for queries that need
-pushdown, without page checksum verification.
+(`steps`, `episodes`, `iter_episodes`) hash each file against the sha256 info.json records
+before decoding it, so a changed byte is an error naming the file rather than a wrong value
+(`head` reads a few rows with Parquet page checksums verified instead). Files without a
+recorded hash are read by pyarrow, which raises on damage where polars can abort the process.
+Every read error becomes an `IclpipeError`. `scan_steps`/`scan_episodes` are polars lazy scans
+for queries that need pushdown; they check nothing beyond what opening checked.
 """
 
 from __future__ import annotations
@@ -21,6 +22,7 @@ import pyarrow.parquet as pq
 
 from iclpipe import schemas
 from iclpipe.errors import IclpipeError
+from iclpipe.provenance import sha256_file
 from iclpipe.store.atomic import is_temporary
 from iclpipe.store.integrity import (
     READ_ERRORS,
@@ -29,6 +31,7 @@ from iclpipe.store.integrity import (
     check_strings,
     damaged_store_error,
     error_text,
+    hash_failure,
     read_parquet,
 )
 from iclpipe.store.schema import (
@@ -110,7 +113,7 @@ class Store:
     ) -> pl.LazyFrame:
         """Lazy steps table; an episode filter is pushed down to the Parquet row groups.
 
-        Page checksums are not verified here: reads that can be eager should use `steps`.
+        Nothing is hashed here: reads that can be eager should use `steps`, which is.
         """
         # glob=False: store paths are literal (a pipeline step's folder may hold `[`, `*`).
         lf = pl.scan_parquet([str(p) for p in self.part_paths()], glob=False)
@@ -124,36 +127,28 @@ class Store:
     def steps(
         self, episodes: Sequence[int] | None = None, columns: Sequence[str] | None = None
     ) -> pl.DataFrame:
-        """The steps table (optionally some episodes and columns), page checksums verified."""
+        """The steps table (optionally some episodes and columns), each part file checked
+        against its recorded sha256 before it is decoded."""
         cols = None
         if columns is not None:
             self._check_columns(columns)
             cols = list(dict.fromkeys(columns))
-        where = None
-        if episodes is not None:
-            where = pc.field("episode").isin(pa.array(list(episodes), pa.int64()))
-        tables = [self._read(rel, cols, where) for rel in self.info.parts]
-        try:
-            return self._frame(self.info.parts[0], pa.concat_tables(tables))
-        except IclpipeError:
-            # Name the part whose values polars refuses: convert them one at a time.
-            for rel, table in zip(self.info.parts, tables, strict=True):
-                self._frame(rel, table)
-            raise
+        frames = [self._read(rel, cols, episodes) for rel in self.info.parts]
+        return frames[0] if len(frames) == 1 else pl.concat(frames)
 
     def scan_episodes(self) -> pl.LazyFrame:
         return pl.scan_parquet(str(self.path / EPISODES_FILE), glob=False)
 
     def episodes(self) -> pl.DataFrame:
-        """episodes.parquet, page checksums verified."""
-        return self._frame(EPISODES_FILE, self._read(EPISODES_FILE))
+        """episodes.parquet, checked against its recorded sha256."""
+        return self._read(EPISODES_FILE)
 
     def iter_episodes(self, columns: Sequence[str] | None = None) -> Iterator[pl.DataFrame]:
-        """Each episode's steps in order, reading one part file at a time."""
+        """Each episode's steps in order, reading (and checking) one part file at a time."""
         carry: pl.DataFrame | None = None
         cols = None if columns is None else list(dict.fromkeys(["episode", *columns]))
         for rel in self.info.parts:
-            df = self._frame(rel, self._read(rel, cols))
+            df = self._read(rel, cols)
             if carry is not None:
                 df = pl.concat([carry, df])
             if df.height == 0:
@@ -189,11 +184,42 @@ class Store:
         return self._frame(rels[-1], table)
 
     def _read(
-        self, rel: str, columns: list[str] | None = None, where: pc.Expression | None = None
-    ) -> pa.Table:
+        self,
+        rel: str,
+        columns: list[str] | None = None,
+        episodes: Sequence[int] | None = None,
+    ) -> pl.DataFrame:
+        """One file as a frame, refused with a two-part error naming it when it is damaged.
+
+        A file with a recorded sha256 is hashed first and then read by polars (fast, and safe
+        on bytes known to be the writer's). A file without one (a store from before checksums)
+        is read by pyarrow, which raises on damage where polars can abort the process.
+        """
+        path = self.path / rel
+        record = None if self.info.files is None else self.info.files.get(rel)
+        if record is None:
+            where = None
+            if episodes is not None:
+                where = pc.field("episode").isin(pa.array(list(episodes), pa.int64()))
+            try:
+                table = read_parquet(path, columns, where)
+            except READ_ERRORS as e:
+                raise self._damaged(rel, e) from None
+            return self._frame(rel, table)
         try:
-            return read_parquet(self.path / rel, columns, where)
-        except READ_ERRORS as e:
+            intact = path.stat().st_size == record.size and sha256_file(path) == record.sha256
+        except OSError as e:
+            raise self._damaged(rel, e) from None
+        if not intact:
+            raise damaged_store_error(self.path, [hash_failure(rel)])
+        try:
+            lf = pl.scan_parquet(path, glob=False)
+            if episodes is not None:
+                lf = lf.filter(pl.col("episode").is_in(list(episodes)))
+            if columns is not None:
+                lf = lf.select(columns)
+            return lf.collect()
+        except (pl.exceptions.PolarsError, pl.exceptions.PanicException, OSError) as e:
             raise self._damaged(rel, e) from None
 
     def _frame(self, rel: str, table: pa.Table) -> pl.DataFrame:

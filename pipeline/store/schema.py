@@ -186,13 +186,14 @@ class FileRecord:
 
 
 def provenance_digest(provenance: dict[str, Any]) -> str:
-    """Hex sha256 of the provenance as canonical JSON (sorted keys, no whitespace).
+    """Hex sha256 of the provenance as canonical JSON: keys sorted, separators `,` and `:`,
+    non-ASCII characters as \\u escapes.
 
     Canonical so that re-indenting or re-ordering info.json keeps the hash, while any edit of a
-    value changes it.
+    value changes it; ASCII so that any string (a file name that is not UTF-8) can be hashed.
     """
-    text = json.dumps(provenance, sort_keys=True, separators=(",", ":"), ensure_ascii=False)
-    return hashlib.sha256(text.encode("utf-8")).hexdigest()
+    text = json.dumps(provenance, sort_keys=True, separators=(",", ":"))
+    return hashlib.sha256(text.encode("ascii")).hexdigest()
 
 
 @dataclass

@@ -7,8 +7,8 @@ the folder only after info.json, the last file, is written. A crash at any point
 previous store (or none) in place.
 
 Every file's size and sha256 are taken from the bytes as they are written and recorded in
-info.json with a hash of the provenance; Parquet pages carry CRC32 checksums, which the reader
-verifies on each page it decodes.
+info.json with a hash of the provenance, which readers check; Parquet pages also carry CRC32
+checksums, which `store validate` verifies on every page it decodes.
 """
 
 from __future__ import annotations

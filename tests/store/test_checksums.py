@@ -16,6 +16,7 @@ from pathlib import Path
 
 import numpy as np
 import polars as pl
+import pyarrow as pa
 import pyarrow.parquet as pq
 import pytest
 from conftest import ALL_DTYPE_FEATURES, PROVENANCE
@@ -143,6 +144,7 @@ def _episodes_disagree(store: Path) -> None:
 CORPUS: dict[str, tuple[Callable[[Path], None], str]] = {
     "bit-flip-data-page": (_flip_column("row"), PART),
     "bit-flip-dictionary-page": (_flip_column("col", dictionary=True), PART),
+    "bit-flip-column-not-learnt": (_flip_column("speed"), PART),
     "bit-flip-episodes": (_flip_column("return", "episodes.parquet"), "episodes.parquet"),
     "truncated-part": (_truncate, PART),
     "footer-damaged": (_footer, PART),
@@ -193,6 +195,8 @@ def test_provenance_digest_ignores_layout() -> None:
     b = json.loads(json.dumps(a, indent=4, sort_keys=False))
     assert provenance_digest(a) == provenance_digest(dict(reversed(list(b.items()))))
     assert provenance_digest(a) != provenance_digest({**a, "parameters": {"b": 2, "a": [1.5, "é"]}})
+    # A file name that is not UTF-8 reaches Python as a lone surrogate: it must hash too.
+    assert len(provenance_digest({"inputs": [{"path": "rec\udcff.csv"}]})) == 64
 
 
 def test_store_without_checksums_opens_with_a_warning(
@@ -200,9 +204,7 @@ def test_store_without_checksums_opens_with_a_warning(
 ) -> None:
     store = tmp_path / "old"
     shutil.copytree(pristine, store)
-    obj = json.loads((store / "info.json").read_text())
-    del obj["files"], obj["provenance_sha256"]
-    (store / "info.json").write_text(json.dumps(obj, indent=2))
+    _without_checksums(store)
     assert Store(store).steps().height == 12 * 15
     report = validate_report(store, deep=True)
     assert report.valid and [w.rule for w in report.warnings] == ["checksums-recorded"]
@@ -221,9 +223,9 @@ def test_bad_checksum_entry_is_a_schema_failure(pristine: Path, tmp_path: Path) 
     assert {f.rule for f in validate_store(store)} == {"info-schema"}
 
 
-def test_flip_in_an_unread_column(pristine: Path, tmp_path: Path) -> None:
-    """A changed byte in a column a command does not read (learn reads no `speed`) is found by
-    validate (page checksums) and --deep (sha256); the columns read still come back intact."""
+def test_flip_in_a_column_not_read(pristine: Path, tmp_path: Path) -> None:
+    """Reads hash the whole part file, so a changed byte in a column they do not decode is
+    refused too; validate finds it by the page checksums, --deep by the sha256."""
     store = tmp_path / "s"
     shutil.copytree(pristine, store)
     _flip_column("speed")(store)
@@ -232,10 +234,10 @@ def test_flip_in_an_unread_column(pristine: Path, tmp_path: Path) -> None:
         "parquet-readable",
         "files-sha256",
     }
-    assert Store(store).steps(columns=["row"]).height == 12 * 15
     with pytest.raises(IclpipeError) as e:
-        Store(store).steps()
-    assert PART in e.value.what and "store validate --deep" in e.value.fix
+        Store(store).steps(columns=["row"])
+    assert PART in e.value.what and "sha256" in e.value.what
+    assert "store validate --deep" in e.value.fix
 
 
 @pytest.mark.parametrize("how", ["steps", "episodes_filter", "iter_episodes", "head"])
@@ -253,6 +255,40 @@ def test_reads_name_the_damaged_file(pristine: Path, tmp_path: Path, how: str) -
             list(s.iter_episodes(["row"]))
         else:
             s.head(5)
+    assert PART in e.value.what
+    assert ("CRC" if how == "head" else "sha256") in e.value.what
+
+
+def _without_checksums(store: Path) -> None:
+    obj = json.loads((store / "info.json").read_text())
+    del obj["files"], obj["provenance_sha256"]
+    (store / "info.json").write_text(json.dumps(obj, indent=2))
+
+
+def test_store_without_checksums_is_read_by_pyarrow(pristine: Path, tmp_path: Path) -> None:
+    """Without recorded hashes the reader cannot vouch for the bytes: pyarrow reads them, with
+    page checksums and strings verified, and a damaged page is still a two-part error."""
+    store = tmp_path / "old"
+    shutil.copytree(pristine, store)
+    _without_checksums(store)
+    s = Store(store)
+    assert s.steps().equals(Store(pristine).steps())
+    assert s.steps([3], ["row", "episode"]).equals(Store(pristine).steps([3], ["row", "episode"]))
+    assert s.episodes().equals(Store(pristine).episodes())
+    table = pq.read_table(store / "episodes.parquet")
+    source = table.column("source").cast(pa.large_binary()).to_pylist()
+    source[2] = b"\xff\xfe not UTF-8"
+    column = pa.array(source, pa.large_binary()).view(pa.large_string())
+    index = table.schema.get_field_index("source")
+    pq.write_table(
+        table.set_column(index, table.schema.field(index), column), store / "episodes.parquet"
+    )
+    with pytest.raises(IclpipeError) as e:
+        Store(store).episodes()
+    assert "episodes.parquet" in e.value.what and "UTF8" in e.value.what
+    _flip_column("row")(store)
+    with pytest.raises(IclpipeError) as e:
+        Store(store).steps()
     assert PART in e.value.what and "CRC" in e.value.what
 
 
@@ -333,9 +369,7 @@ def test_export_of_nan_time_in_a_store_without_checksums(
     assert isinstance(df, pl.DataFrame)
     df = df.with_columns(t=pl.when(pl.col("step") == 2).then(float("nan")).otherwise("t"))
     pq.write_table(df.to_arrow().cast(table.schema), store / PART)
-    obj = json.loads((store / "info.json").read_text())
-    del obj["files"], obj["provenance_sha256"]
-    (store / "info.json").write_text(json.dumps(obj))
+    _without_checksums(store)
     assert run(["export", "mcap", str(store), "--out", str(tmp_path / "x.mcap")]) == 1
     err = capsys.readouterr().err
     _two_part(err)

@@ -50,8 +50,7 @@ def test_round_trip_identical(
     )
     bounds = [0, *[int(c) for c in cuts], n_episodes]
     batches = [
-        steps.filter(pl.col("episode").is_between(a, b - 1))
-        for a, b in itertools.pairwise(bounds)
+        steps.filter(pl.col("episode").is_between(a, b - 1)) for a, b in itertools.pairwise(bounds)
     ]
     out = tmp_path_factory.mktemp("rt") / "store"
     info = write_store(out, iter(batches), features=ALL_DTYPE_FEATURES, provenance=PROVENANCE)
