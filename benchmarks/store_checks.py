@@ -1,7 +1,7 @@
 """What store checksums cost: the writer's hashing against ingest time, the fast check against
 `select-features` time, side by side in one run on 10 synthetic highD recordings.
 
-    python benchmarks/store_checks.py [--cache DIR] [--recordings 10] [--vehicles 300] [--repeat 7]
+    python benchmarks/store_checks.py [--cache DIR] [--recordings 10] [--vehicles 300] [--repeat 15]
 
 1. Ingest (`ingest highd --jobs 1`) with checksums (sha256 of every file as it is written,
    Parquet page CRCs) and without (the writer's private switch off). The sha256 of the written
@@ -13,12 +13,12 @@
    the steps read by a bare `scan_parquet` instead. The fast check of both stores is also
    timed on its own.
 
-Variants run round-robin, `--repeat` times each, so a change in machine load hits all alike;
-each is reported as its best wall and CPU time (all threads of this process) and its median
-wall time. On a machine busier than its cores the difference of two whole runs is mostly noise
-(the checks are a few per cent of a run that varies by tens of per cent); the parts timed on
-their own (the sha256, write_store, the fast check) are the steady measure. Goal for the checksum and
-fast-check ratios: under 5%.
+Variants take turns, `--repeat` times each (in rotated order), so a change in
+machine load hits all alike; each is reported by its median wall and CPU time (all threads of
+this process), and ratios are of medians. On a machine busier than its cores the difference of
+two whole runs is mostly noise (the checks are a few per cent of a run that varies by tens of
+per cent); the parts timed on their own (the sha256, write_store, the fast check) are the
+steadier measure. Goal for the checksum and fast-check ratios: under 5%.
 The recordings are generated once into the cache folder (about 10 s each at 300 vehicles).
 """
 
@@ -49,27 +49,28 @@ Timing = dict[str, list[tuple[float, float]]]
 
 
 def _round_robin(variants: dict[str, Callable[[], object]], repeat: int) -> Timing:
-    """(wall, CPU) seconds of every run of each variant, the variants alternating."""
+    """(wall, CPU) seconds of every run of each variant, the variants taking turns."""
     out: Timing = {name: [] for name in variants}
-    for _ in range(repeat):
-        for name, fn in variants.items():
+    items = list(variants.items())
+    for k in range(repeat):
+        # Rotated every round, so each variant runs in each position (first, after another
+        # variant, ...) equally often.
+        shift = k % len(items)
+        for name, fn in items[shift:] + items[:shift]:
             w0, c0 = time.perf_counter(), time.process_time()
             fn()
             out[name].append((time.perf_counter() - w0, time.process_time() - c0))
     return out
 
 
-def _best(runs: Sequence[tuple[float, float]]) -> tuple[float, float]:
-    return min(r[0] for r in runs), min(r[1] for r in runs)
+def _mid(runs: Sequence[tuple[float, float]]) -> tuple[float, float]:
+    return statistics.median(r[0] for r in runs), statistics.median(r[1] for r in runs)
 
 
 def _line(name: str, runs: Sequence[tuple[float, float]]) -> str:
-    wall, cpu = _best(runs)
-    mid = statistics.median(r[0] for r in runs)
-    walls = ", ".join(f"{r[0]:.2f}" for r in runs)
-    return (
-        f"{name:34s} best wall {wall:6.3f} s, CPU {cpu:6.3f} s; median wall {mid:6.3f} s ({walls})"
-    )
+    wall, cpu = _mid(runs)
+    best = min(r[0] for r in runs)
+    return f"{name:34s} median wall {wall:6.3f} s, CPU {cpu:6.3f} s; best wall {best:6.3f} s"
 
 
 def _ratio(label: str, extra: tuple[float, float], base: tuple[float, float]) -> str:
@@ -79,7 +80,7 @@ def _ratio(label: str, extra: tuple[float, float], base: tuple[float, float]) ->
 def _diff(
     a: Sequence[tuple[float, float]], b: Sequence[tuple[float, float]]
 ) -> tuple[float, float]:
-    (wa, ca), (wb, cb) = _best(a), _best(b)
+    (wa, ca), (wb, cb) = _mid(a), _mid(b)
     return wa - wb, ca - cb
 
 
@@ -92,7 +93,7 @@ def main() -> None:
     )
     ap.add_argument("--recordings", type=int, default=10)
     ap.add_argument("--vehicles", type=int, default=300)
-    ap.add_argument("--repeat", type=int, default=7)
+    ap.add_argument("--repeat", type=int, default=15)
     args = ap.parse_args()
 
     data = args.cache / f"r{args.recordings}-v{args.vehicles}"
@@ -207,8 +208,8 @@ def main() -> None:
     for timing in (ingests, hashing, writes, selections, fast):
         for name, runs in timing.items():
             print(_line(name, runs))
-    base_ingest = _best(ingests["ingest, no checksums"])
-    base_sel = _best(selections["  fast check off"])
+    base_ingest = _mid(ingests["ingest, no checksums"])
+    base_sel = _mid(selections["  fast check off"])
     print(
         _ratio(
             "ratio checksums / ingest (two ingests)",
@@ -216,7 +217,7 @@ def main() -> None:
             base_ingest,
         )
     )
-    print(_ratio("ratio sha256 alone / ingest", _best(hashing["sha256 of the files"]), base_ingest))
+    print(_ratio("ratio sha256 alone / ingest", _mid(hashing["sha256 of the files"]), base_ingest))
     print(
         _ratio(
             "ratio checksums in write_store alone / ingest",
@@ -234,7 +235,7 @@ def main() -> None:
     print(
         _ratio(
             "ratio fast check alone / select-features",
-            _best(fast["fast check of both stores"]),
+            _mid(fast["fast check of both stores"]),
             base_sel,
         )
     )
@@ -242,7 +243,7 @@ def main() -> None:
         _ratio(
             "ratio sha256 on read / select-features",
             _diff(selections["  fast check off"], selections["  fast check off, no hash on read"]),
-            _best(selections["  fast check off, no hash on read"]),
+            _mid(selections["  fast check off, no hash on read"]),
         )
     )
 
