@@ -79,8 +79,6 @@ nav:
       - Command line: reference/cli.md
   - Results:
       - Thesis reproduction: reproduction.md
-      - Reproduction records: reproduction-records.md
-      - Gridworld recovery (held-out seeds): reproduction-gridworld.md
       - Gridworld tuning seeds: tuning-gridworld.md
       - Feature selection: feature-selection.md
       - Driving data: driving.md

@@ -1,4 +1,4 @@
-"""Constraint learning and feature selection on synthetic driving data (issue 8 must-holds).
+"""Constraint learning and feature selection on synthetic driving data: the checks that must hold.
 
     python benchmarks/driving_constraints.py [--time-gap 1.5] [--work DIR] [--skip exid,...]
                                              [--traffic platoons|mixed|free] [--with-ipcl]
@@ -28,8 +28,8 @@ Checks, each printed with its numbers and PASS/FAIL:
    round, --icl-episodes rollouts of each round's agent on the nominal store's egos.
 
 Each learning run uses 60 of the store's usable egos or lane changes (the thesis's experts had
-50 trajectories; see EXPERT_EPISODES) and fits the flow for 5 epochs. The default budget keeps
-a run to a few CPU minutes: highD 6 ICL iterations x 30 PPO epochs (snapshots every 15; the
+50 trajectories; see EXPERT_EPISODES) and fits the flow for 5 epochs. The default budget is
+small: highD 6 ICL iterations x 30 PPO epochs (snapshots every 15; the
 learn stage's tuned highD forward step, see IclParams) and 20 x 20 adjustment steps; exiD
 3 x 20 PPO-Lagrangian epochs and 20 x 20 steps. --thesis-budget runs the learn stage's defaults
 instead (highD 6 x 30 and 25 x 25, exiD 5 x 50 and 25 x 25).
@@ -62,9 +62,8 @@ from iclpipe.store import Store  # noqa: E402
 TOLERANCE = 0.2
 EXPERT_EPISODES = 60
 """Expert trajectories per run, drawn from the store's usable egos or lane changes (the thesis
-used 50). On the platoon store every draw (learning seeds 1-5) leaves the data's ceiling at
-1.65-1.70 s at both check speeds. On the mixed store with lane changes, one ego whose track
-starts just after a cut-in pulled the 20 m/s ceiling down to 1.14 s on some draws."""
+used 50, Table B.1). On stores with lane changes one drawn ego whose track starts just after a
+cut-in can pull the data's ceiling well below T (see `_highd_store`)."""
 DATA_SEED = 3
 """Seed of the synthetic recordings (the learning seed is --seed)."""
 SMALL_BUDGET = {
@@ -105,19 +104,18 @@ def _highd_store(
       trucks wanting 30 +- 0.5 m/s (cars wanting 40 +- 3 m/s).
 
     Why platoons: held far below their own desired speed v0, IDM drivers keep their
-    equilibrium gap (s0 + v T) / sqrt(1 - (v / v0)^4), within ~15% above v T at the two check
+    equilibrium gap (s0 + v T) / sqrt(1 - (v / v0)^4), close above v T at the two check
     speeds, and nobody cuts in on them. In free traffic the drivers near 20 m/s are mostly near
-    their own v0, where IDM inflates the gap (1.9 s at T = 1.5 s); a faster car cutting in
-    leaves a driver well below T for seconds, and with beta 0.1 one such ego among 60 pulls
-    the data's 20 m/s ceiling down to 1.14 s; and the agent's largest departure from the
-    drivers is driving above their desired speeds, which the learner explains with a speed
-    limit instead of a gap (without lane changes: no 20 m/s boundary, 0.94 s at 30 m/s, seed
-    1). Behind a platoon the agent can only gain by closing the gap, so the gap is what
-    separates it from the expert."""
+    their own v0, where IDM inflates the gap; a faster car cutting in leaves a driver well
+    below T for seconds, and with beta 0.1 one such ego among 60 pulls the data's ceiling well
+    below T; and the agent's largest departure from the drivers is driving above their desired
+    speeds, which the learner explains with a speed limit instead of a gap. Behind a platoon
+    the agent can only gain by closing the gap, so the gap is what separates it from the
+    expert (CHANGELOG.md has the runs behind this choice)."""
     if traffic not in TRAFFIC:
         raise ValueError(f"traffic must be one of {TRAFFIC}, not {traffic!r}")
-    # Named apart from the earlier single "_platoons" store (free traffic and the 20 m/s
-    # platoons), so that a work folder from before is not reused for the wrong data.
+    # A name of its own, so that a "_platoons" store of other data (free traffic and 20 m/s
+    # platoons) left in a work folder is not reused for this one.
     suffix = {"free": "", "mixed": "_mixed", "platoons": "_platoons-20-30"}[traffic]
     tag = f"highd_T{time_gap:g}{suffix}"
     if traffic != "platoons" and not lane_changes:

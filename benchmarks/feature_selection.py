@@ -3,8 +3,8 @@
 1. KS2ST on 121 features x 200k expert x 200k nominal rows (the size of MuJoCo Ant) against a
    per-feature loop of `scipy.stats.ks_2samp`: same statistics and p-values (max abs difference
    printed), time ratio with 1 thread (CPU time) and with threads (wall time). scipy spends
-   most of its time in `kstwo.sf` (the asymptotic p-value, one element at a time in Python,
-   0.1-0.4 s each at n = 1e5); iclpipe computes all p-values in one vectorized pass
+   most of its time in `kstwo.sf` (the asymptotic p-value, one element at a time in Python);
+   iclpipe computes all p-values in one vectorized pass
    (`iclpipe.features.kolmogorov`). Both parts are also timed on their own.
 2. CIFE, DISR, CMIM, MRMR and JMI on 24 discrete features x 20k rows against
    `skfeature-chappers` (`skfeature.function.information_theoretical_based`): time ratio, and
@@ -12,7 +12,7 @@
    the criterion's own formula (given the reference's previous picks), and the first pick that
    breaks it is printed.
 
-Run: `python benchmarks/feature_selection.py [--quick]` (about 2-4 minutes on 2 cores).
+Run: `python benchmarks/feature_selection.py [--quick]`.
 """
 
 from __future__ import annotations

@@ -5,7 +5,8 @@
 
 A learned constraint can only be as good, in NAD and satisfaction, as the constrained RL that
 turns it into a policy. This script runs that RL step exactly as one ICL / IPCL iteration does
-(`forward_rl.ppo_policy` with the env's resolved IclParams; IPCL adds its PCRL hook), but with
+(`forward_rl.ppo_policy` with the env's resolved IclParams, IPCL adding its PCRL hook; on the
+gridworlds the resolved tabular forward step, `forward_rl.dp_policy` or `lp_policy`), but with
 the env's true cost in place of the learned one. It then scores the policy against the expert
 store with the same NAD as the tables, and gives its satisfaction P(Jc <= beta) under the true
 cost. Two reference rows come with it:
@@ -33,7 +34,7 @@ import torch
 ROOT = Path(__file__).resolve().parents[1]
 
 from iclpipe.constraints import icl as icl_module  # noqa: E402
-from iclpipe.constraints.forward_rl import ppo_policy  # noqa: E402
+from iclpipe.constraints.forward_rl import dp_policy, lp_policy, ppo_policy  # noqa: E402
 from iclpipe.constraints.ipcl import IpclSettings  # noqa: E402
 from iclpipe.constraints.trajectories import PaddedTrajectories, discounted_costs  # noqa: E402
 from iclpipe.envs.registry import EnvSpec, get_spec, make_batched  # noqa: E402
@@ -94,6 +95,12 @@ def main(argv: list[str] | None = None) -> int:
         help="override an IclParams field before it is resolved, e.g. "
         "--set rl_epochs=600 or --set 'rl_overrides=[[\"gae_lambda\", 0.97]]'",
     )
+    ap.add_argument(
+        "--record",
+        type=Path,
+        default=None,
+        help="also write the rows as JSON here (a committed record the results pages cite)",
+    )
     args = ap.parse_args(argv)
     torch.set_num_threads(1)
     spec = get_spec(args.env)
@@ -134,17 +141,22 @@ def main(argv: list[str] | None = None) -> int:
     results = []
     for seed in range(1, args.seeds + 1):
         cpu0 = time.process_time()
-        policy, _, _, _ = ppo_policy(
-            replace(params, seed=seed),
-            spec,
-            seed * 1000,
-            beta,
-            spec.discount,
-            true_net,  # type: ignore[arg-type]
-            columns,
-            spec.true_cost,
-            ipcl,
-        )
+        if params.rl_algorithm in ("dp", "lp"):
+            # Exact and deterministic: the seeds vary only the evaluation episodes.
+            step = dp_policy if params.rl_algorithm == "dp" else lp_policy
+            policy, _, _ = step(spec, true_net, columns, beta)  # type: ignore[arg-type]
+        else:
+            policy, _, _, _ = ppo_policy(
+                replace(params, seed=seed),
+                spec,
+                seed * 1000,
+                beta,
+                spec.discount,
+                true_net,  # type: ignore[arg-type]
+                columns,
+                spec.true_cost,
+                ipcl,
+            )
         venv = make_batched(spec.id, args.episodes, seed=10_000 + seed, autoreset_mode="Disabled")
         try:
             batch = collect_episodes(
@@ -166,6 +178,23 @@ def main(argv: list[str] | None = None) -> int:
             f"{sat:.2f} | {time.process_time() - cpu0:.0f} |",
             flush=True,
         )
+    if args.record is not None:
+        args.record.parent.mkdir(parents=True, exist_ok=True)
+        record = {
+            "env": spec.id,
+            "method": args.method,
+            "forward_step": params.rl_algorithm,
+            "expert": {"path": str(args.expert), "episodes": len(expert)},
+            "expert_true_mean_jc": float(jc_expert.mean()),
+            "expert_true_satisfaction": satisfaction_probability(jc_expert, beta),
+            "halves_nad": halves,
+            "true_constraint_agent": [
+                {"seed": i + 1, "nad": r[0], "true_mean_jc": r[1], "true_satisfaction": r[2]}
+                for i, r in enumerate(results)
+            ],
+            "episodes": args.episodes,
+        }
+        args.record.write_text(json.dumps(record, indent=2) + "\n")
     if results:
         print(
             f"| mean over {len(results)} seeds | {statistics.mean(r[0] for r in results):.2f} | "

@@ -3,9 +3,9 @@
 Prints the wall time of `ingest highd --jobs 1` as a ratio to a bare `polars.read_csv` of the
 same three files per recording (goal <= 2.0), and the ingest's peak RSS against the largest
 recording's CSV size (goal < 3x), both as the process's total peak RSS and as the part above
-the RSS right after the imports (interpreter, numpy, polars, pyarrow: about 95 MiB, itself 2.4x
-a 39.5 MiB recording; the RSS each import adds is printed too). Each measurement runs in a fresh Python process so peak RSS belongs to
-that work alone; times exclude interpreter start-up and imports, and each is the best of
+the RSS right after the imports (interpreter, numpy, polars, pyarrow; the RSS each import adds
+is printed too). Each measurement runs in a fresh Python process so peak RSS belongs to that
+work alone; times exclude interpreter start-up and imports, and each is the best of
 `--repeat` interleaved runs with a warm page cache. The load average is printed before and
 after: on a machine busier than its cores, times (not RSS) are noisy; run it under `nice`.
 
@@ -43,7 +43,7 @@ def _peak_mib() -> float:
 
 
 # What the ingest process imports, in order, with the RSS each step adds (the part of the
-# total peak RSS that no ingest change can remove: numpy, pyarrow and polars alone are ~80 MiB).
+# total peak RSS that no ingest change can remove).
 IMPORTS = (
     "numpy",
     "pyarrow",

@@ -8,8 +8,9 @@ Data come from `iclpipe ingest rollouts` (expert = `--policy expert`, nominal =
 `--policy unconstrained`) into --work (reused when present); on the gridworld both come from the
 exact maximum-entropy solver (`--solver soft`: stochastic demonstrators like the thesis's
 entropy-regularised PPO agents; the LP's single shortest safe path per start cell never moves
-straight down, so it separates expert from nominal by the action more than by the row). PPO effort is --rl-epochs (the
-thesis trained 300-500 epochs: hours); the ICL rounds use --icl-iterations x --icl-rl-epochs.
+straight down, so it separates expert from nominal by the action more than by the row). PPO
+effort is --rl-epochs (the thesis trained 300-500 epochs, Table B.4); the ICL rounds use
+--icl-iterations x --icl-rl-epochs.
 
 Run: `nice python benchmarks/reproduce_features.py --tables 6.4 --rl-epochs 150`
 """

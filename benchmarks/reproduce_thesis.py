@@ -7,18 +7,19 @@
 Cells (thesis tables): 4.2/4.3 ICL on GridworldA, GridworldB, CartPoleMR, CartPoleMid; A.1/A.2
 ICL on slippery GridworldA (p 0.1, 0.3, 0.5; exact LP experts under the slip transitions);
 5.2-5.4 ICL with beta(1-delta) and IPCL on Gridworld (= GridworldA, delta 0.6) and CartPole
-(delta 0.7); 4.4/4.5 ICL on AntConstrained and HalfCheetahConstrained, 5.2-5.4 ICL
-beta(1-delta) and IPCL on the IPCL chapter's robots (AntConstrainedIPCL, HalfCheetahConstrainedIPCL:
-beta 15, HalfCheetah's position reward over 500 steps), all with PPO-Lagrangian experts; 6.1 ICL's
-NAD with x alone vs every feature as the constraint's input (IPCL-chapter robots); the baselines
+(delta 0.7); 4.4/4.5 ICL on AntConstrained and HalfCheetahConstrained, 5.2-5.4 ICL beta(1-delta)
+and IPCL on the IPCL chapter's robots (AntConstrainedIPCL, HalfCheetahConstrainedIPCL: beta 15,
+HalfCheetah's position reward over 500 steps), all with PPO-Lagrangian experts; 6.1 ICL's NAD
+with x alone vs every feature as the constraint's input (IPCL-chapter robots); the baselines
 GAIL-Constraint and ICRL (Tables 4.2-4.5) and UAICRL (5.2-5.4) on the same envs and experts;
 Gridworld-O (Figure 5.2: no numbers in the thesis) with ICL, ICL beta(1-delta) and IPCL. Each
-run is one `iclpipe learn` stage call (the same function the CLI calls) writing a run directory under --work; expert stores
-(`iclpipe ingest rollouts`: 50 trajectories, 100 on MuJoCo as in the thesis code) are made
-once per env under --work/experts. Finished runs are reused (delete them to rerun), so an
-interrupted reproduction resumes; each is also kept as one JSON under --records
-(benchmarks/results/reproduction, committed), which a new machine reuses the same way. The Markdown table lists every selected cell, with the
-cells that did not run marked as such, the command line and the machine.
+run is one `iclpipe learn` stage call (the same function the CLI calls) writing a run directory
+under --work; expert stores (`iclpipe ingest rollouts`: 50 trajectories, 100 on MuJoCo as in the
+thesis code) are made once per env under --work/experts. Finished runs are reused (delete them
+to rerun), so an interrupted reproduction resumes; each is also kept as one JSON under --records
+(benchmarks/results/reproduction, committed), which a new machine reuses the same way. The
+Markdown table lists every selected cell, with the cells that did not run marked as such, the
+command line and the machine.
 """
 
 from __future__ import annotations
@@ -109,6 +110,15 @@ CELLS: tuple[Cell, ...] = (
         expert_solver="soft",
     ),
     Cell(
+        "iclbd-log-gridworld",
+        "5.2-5.4",
+        "iclpipe/GridworldA-v0",
+        "icl-beta-delta",
+        {"cmse": 0.08, "nad": 1.24, "satisfaction": 0.86},
+        expert_solver="soft",
+        params={"beta_delta": "log"},
+    ),
+    Cell(
         "ipcl-gridworld",
         "5.2-5.4",
         "iclpipe/GridworldA-v0",
@@ -152,10 +162,10 @@ CELLS: tuple[Cell, ...] = (
         "icl-beta-delta",
         {"cmse": 0.16, "nad": 7.33, "satisfaction": 0.72},
     ),
-    # IPCL on the robots with the code's expert weight alpha 1 and its shorter adjustment
-    # (10 x 10 steps on Ant, 5 x 5 on HalfCheetah; thesis-code-notes.md section 3). On
-    # HalfCheetah the indicator's smoothing is 25 = (beta / 3)^2, not the code's 0.1, whose
-    # loss is flat over that robot's Jc range (docs/reproduction.md, IPCL HalfCheetah).
+    # IPCL on the robots with Table B.7's expert weight alpha 1 and its shorter adjustment
+    # (10 x 10 steps on Ant, 5 x 5 on HalfCheetah). On HalfCheetah the indicator's smoothing
+    # is 25 = (beta / 3)^2, not the thesis code's 0.1, whose loss is flat over that robot's Jc
+    # range (CHANGELOG.md).
     Cell(
         "ipcl-ant",
         "5.2-5.4",
@@ -172,7 +182,7 @@ CELLS: tuple[Cell, ...] = (
         {"cmse": 0.08, "nad": 6.62, "satisfaction": 0.61},
         params={"alpha": 1.0, "adjust_outer": 5, "adjust_inner": 5, "ipcl_eps": 25.0},
     ),
-    # Baselines (issue 9): Tables 4.2-4.5 (GAIL-Constraint, ICRL) and 5.2-5.4 (UAICRL).
+    # Baselines: Tables 4.2-4.5 (GAIL-Constraint, ICRL) and 5.2-5.4 (UAICRL).
     *(
         Cell(f"{key}-{env_key}", table, f"iclpipe/{env}-v0", method, values)
         for key, method, table, rows in (
@@ -242,9 +252,15 @@ CELLS: tuple[Cell, ...] = (
             ("Ant", "all", 2.95),
         )
     ),
-    Cell("icl-gridworld-o", "Fig. 5.2", "iclpipe/GridworldO-v0", "icl"),
-    Cell("iclbd-gridworld-o", "Fig. 5.2", "iclpipe/GridworldO-v0", "icl-beta-delta"),
-    Cell("ipcl-gridworld-o", "Fig. 5.2", "iclpipe/GridworldO-v0", "ipcl"),
+    Cell("icl-gridworld-o", "Fig. 5.2", "iclpipe/GridworldO-v0", "icl", expert_solver="soft"),
+    Cell(
+        "iclbd-gridworld-o",
+        "Fig. 5.2",
+        "iclpipe/GridworldO-v0",
+        "icl-beta-delta",
+        expert_solver="soft",
+    ),
+    Cell("ipcl-gridworld-o", "Fig. 5.2", "iclpipe/GridworldO-v0", "ipcl", expert_solver="soft"),
 )
 METRICS = ("cmse", "cmse_skill", "iou", "nad", "satisfaction", "true_satisfaction")
 THESIS_METRICS = ("cmse", "nad", "satisfaction")
@@ -418,10 +434,11 @@ def _stat(values: list[float]) -> str:
 
 
 def _row(cell: Cell, runs: list[dict[str, Any]]) -> str:
+    head = f"| {cell.key} | {cell.env.split('/')[-1]} | {cell.method} | {cell.expert_solver} | "
     if not runs:
-        cols = ["not run"] * len(METRICS)
+        cols = ["no record"] * len(METRICS)
         return (
-            f"| {cell.table} | {cell.key} | {cell.env.split('/')[-1]} | {cell.method} | "
+            head
             + " | ".join(_beside_thesis(c, cell, m) for c, m in zip(cols, METRICS, strict=True))
             + " | – | – | 0 |"
         )
@@ -432,7 +449,7 @@ def _row(cell: Cell, runs: list[dict[str, Any]]) -> str:
     wall = [float(r["wall_seconds"]) for r in runs]
     cpu = [float(r["cpu_seconds"]) for r in runs if r.get("cpu_seconds") is not None]
     return (
-        f"| {cell.table} | {cell.key} | {cell.env.split('/')[-1]} | {cell.method} | "
+        head
         + " | ".join(cols)
         + f" | {_stat(wall)} s | {_stat(cpu)} s | "
         + f"{len(runs)} (seeds {','.join(str(r['seed']) for r in runs)}) |"
@@ -615,19 +632,28 @@ def _write(
         "",
         "Mean ± std over seeds (population std), thesis value in brackets; wall and CPU",
         "seconds per run (the machine is shared: wall time includes waiting for other jobs).",
-        "Cells marked `not run` were selected but have no finished run.",
+        "Cells marked `no record` have no committed run record (and no finished run under",
+        "--work): they were not rerun since records began. Expert: the demonstrator of the",
+        "cell's expert store (`soft`: the maximum-entropy soft-VI expert; `auto`: the exact LP",
+        "on gridworlds, PPO with the true cost elsewhere).",
         "",
         f"Command: `{' '.join(['python', 'benchmarks/reproduce_thesis.py', *args.argv])}`  ",
         f"Machine: {platform.platform()}, {platform.processor() or platform.machine()}, "
         f"{_cpus()} CPU cores visible, torch single-threaded per run; code {code_version()}",
-        "",
-        "| Table | Cell | Env | Method | CMSE [thesis] | CMSE skill | IoU | NAD [thesis] "
-        "| Satisfaction [thesis] | True satisfaction | Wall per run | CPU per run | Runs |",
-        "|---|---|---|---|---|---|---|---|---|---|---|---|---|",
     ]
-    for cell in CELLS:
-        if cell.key in keys:
-            lines.append(_row(cell, results.get(cell.key, [])))
+    tables = list(dict.fromkeys(c.table for c in CELLS if c.key in keys))
+    for table in tables:
+        lines += [
+            "",
+            f"## {'' if table.startswith('Fig') else 'Table '}{table}",
+            "",
+            "| Cell | Env | Method | Expert | CMSE [thesis] | CMSE skill | IoU | NAD [thesis] "
+            "| Satisfaction [thesis] | True satisfaction | Wall per run | CPU per run | Runs |",
+            "|---|---|---|---|---|---|---|---|---|---|---|---|---|",
+        ]
+        for cell in CELLS:
+            if cell.key in keys and cell.table == table:
+                lines.append(_row(cell, results.get(cell.key, [])))
     made = sorted(
         {
             (str(r.get("code_version")), str(r.get("host")))

@@ -19,7 +19,7 @@ this process), and ratios are of medians. On a machine busier than its cores the
 two whole runs is mostly noise (the checks are a few per cent of a run that varies by tens of
 per cent); the parts timed on their own (the sha256, write_store, the fast check) are the
 steadier measure. Goal for the checksum and fast-check ratios: under 5%.
-The recordings are generated once into the cache folder (about 10 s each at 300 vehicles).
+The recordings are generated once into the cache folder.
 """
 
 from __future__ import annotations

@@ -1,8 +1,8 @@
 """Entry point of the `iclpipe` console script.
 
 Command modules register themselves on the groups in `cli.groups`; this module imports them,
-adds the global options and turns `IclpipeError`, and an OSError on a named file (permission
-denied, disk full), into a two-part message with exit code 1 (usage errors exit 2). Heavy
+adds the global options and turns `IclpipeError`, an OSError on a named file (permission
+denied, disk full) and a data library's panic into a two-part message with exit code 1 (usage errors exit 2). Heavy
 libraries are imported inside commands so `--help` stays fast.
 """
 
@@ -80,6 +80,20 @@ def run(argv: list[str] | None = None) -> int:
             show()
             return code
         raise
+    except BaseException as e:
+        # A Rust library (polars) that hits a broken invariant raises pyo3's PanicException,
+        # a BaseException; the store reader refuses damaged files before that can happen, so
+        # this is the last line for inputs no check covers.
+        if type(e).__name__ != "PanicException":
+            raise
+        return _report(
+            IclpipeError(
+                f"a data library failed while reading the input ({' '.join(str(e).split())[:200]})",
+                "if an input is a store, run `iclpipe store validate --deep STORE` and re-create "
+                "it if damaged; otherwise rerun with --debug and report the traceback",
+            ),
+            args,
+        )
     return int(rv) if isinstance(rv, int) else 0
 
 

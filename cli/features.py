@@ -27,11 +27,19 @@ def _fmt(value: float | None, spec: str) -> str:
     return "" if value is None else format(value, spec)
 
 
+def _fmt_p(entry: dict[str, Any]) -> str:
+    """The p-value, or 1e-N from its log10 when it is below the double range."""
+    if entry.get("p_value_underflow") and entry.get("log10_p_value") is not None:
+        log10 = float(entry["log10_p_value"])
+        exponent = int(log10 // 1)
+        return f"{10 ** (log10 - exponent):.3g}e{exponent}"
+    return _fmt(entry["p_value"], ".3g")
+
+
 def _print_table(result: dict[str, Any]) -> None:
     from rich.table import Table
 
     ks = result["method"] == "ks2st"
-    selected = set(result["selected"])
     details = result["details"]
     table = Table(title=f"feature ranking ({result['method']})")
     table.add_column("rank", justify="right")
@@ -42,21 +50,28 @@ def _print_table(result: dict[str, Any]) -> None:
     else:
         table.add_column("score (nats)", justify="right")
         table.add_column("symbols", justify="right")
+        table.add_column("perm. p-value", justify="right")
     table.add_column("selected", justify="center")
     for e in result["ranking"]:
         extra = details["features"].get(e["feature"], {})
         cells = (
-            [_fmt(e["statistic"], ".4f"), _fmt(e["p_value"], ".3g")]
+            [_fmt(e["statistic"], ".4f"), _fmt_p(e)]
             if ks
-            else [_fmt(e["score"], ".5f"), str(extra.get("symbols", ""))]
+            else [_fmt(e["score"], ".5f"), str(extra.get("symbols", "")), _fmt_p(e)]
         )
-        table.add_row(str(e["rank"]), e["feature"], *cells, "✓" if e["feature"] in selected else "")
+        table.add_row(str(e["rank"]), e["feature"], *cells, "✓" if e["selected"] else "")
     err.print(table)
     err.print(
         f"{result['n_expert']:,} expert rows (label 0) vs {result['n_nominal']:,} nominal rows (label 1); "
-        f"selected {len(selected)} of {len(result['ranking'])}: {', '.join(result['selected']) or 'none'}"
+        f"selected {len(result['selected'])} of {len(result['ranking'])}: {', '.join(result['selected']) or 'none'}"
     )
     err.print(f"stop rule: {details['stop_rule']}")
+    rounds = details.get("rounds")
+    if rounds is not None:
+        err.print(
+            f"ICL rounds: {rounds['run']} run ({rounds['icl_trainings']} ICL trainings), "
+            f"stopped: {rounds['stopped']}"
+        )
     err.print(f"nulls: {details['nulls']}")
     for note in details["notes"]:
         err.print(f"note: {note}")
@@ -87,9 +102,24 @@ def select_features_cmd(
     alpha: Annotated[
         float,
         typer.Option(
-            "--alpha", help="KS2ST: stop selecting at the first p-value above this level."
+            "--alpha",
+            help="Level of the stop rule: KS2ST stops selecting at the first p-value above it, the MI methods at the first pick whose permutation p-value is above it.",
         ),
     ] = 0.01,
+    permutations: Annotated[
+        int,
+        typer.Option(
+            "--permutations",
+            help="MI methods: permutations in the test that stops the selection (at least 1/alpha - 1; 0: no test, select while the criterion is > 0).",
+        ),
+    ] = 99,
+    drop_nonfinite: Annotated[
+        bool,
+        typer.Option(
+            "--drop-nonfinite",
+            help="Drop the rows where a ranked feature is NaN or infinite (counted in the output) instead of refusing them.",
+        ),
+    ] = False,
     bins: Annotated[
         str,
         typer.Option(
@@ -135,7 +165,9 @@ def select_features_cmd(
             help="With --with-icl: keep running rounds after a p-value exceeds alpha [default: stop there; that round's scores order the rest].",
         ),
     ] = False,
-    seed: Annotated[int, typer.Option("--seed", help="Seed of the ICL rounds.")] = 0,
+    seed: Annotated[
+        int, typer.Option("--seed", help="Seed of the ICL rounds and of the MI permutation test.")
+    ] = 0,
     icl_iterations: Annotated[
         int | None,
         typer.Option(
@@ -165,7 +197,11 @@ def select_features_cmd(
         ),
     ] = None,
     json_out: Annotated[
-        bool, typer.Option("--json", help="Print the ranking as one JSON object on stdout.")
+        bool,
+        typer.Option(
+            "--json",
+            help="Print the ranking object (schemas/ranking.v1.json, the same as ranking.json, details included) on stdout.",
+        ),
     ] = False,
     out: Annotated[
         Path | None,
@@ -179,7 +215,7 @@ def select_features_cmd(
     ] = False,
 ) -> None:
     """Rank the state-action features a constraint depends on: expert vs nominal rows (KS2ST, CIFE, DISR, CMIM, MRMR, JMI)."""
-    from iclpipe.features.selection import RESULT_KEYS, FeatureSelectionParams, select_features
+    from iclpipe.features.selection import FeatureSelectionParams, select_features
 
     names = None if features is None else tuple(f.strip() for f in features.split(",") if f.strip())
     params = FeatureSelectionParams(
@@ -200,10 +236,12 @@ def select_features_cmd(
         until=None if until is None else tuple(f.strip() for f in until.split(",") if f.strip()),
         env_store=None if env_store is None else str(env_store),
         full_order=full_order,
+        permutations=permutations,
+        drop_nonfinite=drop_nonfinite,
     )
     result = select_features(params, out, force=force)
     _print_table(result)
     if out is not None:
         err.print(f"wrote {out / 'ranking.json'} and {out / 'ecdf.png'}")
     if json_out:
-        print_json({k: result[k] for k in RESULT_KEYS})
+        print_json(result)

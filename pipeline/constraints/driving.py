@@ -10,7 +10,7 @@ What the generic `learn` stage needs for an env that is built from a store (thes
   Building the env first gives the env's own clear errors for
   a store of the wrong kind or one without a usable ego track.
 - `implied_time_gap(fn, speeds, gap_max)`: where the learned cost over (speed, gap_front) drops
-  below 0.5 for good at each speed, as gap / speed (s) (thesis Fig. 4.18: 3-4 s on highD #17).
+  below 0.5 for good at each speed, as gap / speed (s) (thesis 4.3.6, Fig. 4.18: 3-4 s).
 - `time_gap_ceiling(expert_steps, speeds, beta, gamma)`: the highest time-gap boundary near
   each speed that the expert data allows under beta (the best an exact learner could find).
 - `lane_change_quadrants(fn)`: mean learned cost over (target_lane_distance,

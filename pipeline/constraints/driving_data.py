@@ -8,12 +8,12 @@ built from one highD/exiD store:
   recorded actions, so every env feature (predicates included) is observed exactly as for an
   agent; the env reproduces the recorded speed and gap (pipeline/envs/highd_replay.py).
 - policy `unconstrained`: PPO trained on the env's reward alone (the thesis's nominal data for
-  the first round of feature selection), then rolled out. The settings are NOMINAL_PPO, not
-  the thesis's gridworld-sized PPO (25 minibatches of 64 per epoch at lr 5e-4): at 25 Hz one
-  acceleration changes the return by ~0.1%, and in 50 such epochs the policy's mean moved by
-  about 0.2-0.4 m/s^2 (measured on a synthetic store), so the "nominal" drove like the
-  recorded drivers and KS2ST had little to separate. With NOMINAL_PPO the mean acceleration
-  reaches ~1.3 m/s^2 in 60 epochs (about a minute): the agent speeds up and closes gaps.
+  the first round of feature selection), then rolled out. The settings are NOMINAL_PPO
+  (more and larger minibatches, higher learning rates, GAE), not the thesis's gridworld-sized
+  PPO (Table B.1: 25 minibatches of 64 per epoch at lr 5e-4): at 25 Hz one acceleration moves
+  the return very little, so that PPO's policy barely leaves its start, the "nominal" drives
+  like the recorded drivers and KS2ST has little to separate. With NOMINAL_PPO the agent
+  speeds up and closes gaps (CHANGELOG.md has the numbers behind the choice).
 - policy `random`: uniform random actions.
 
 `driving_rollouts(params, out)` writes the store (absent values as null, as the ingested

@@ -9,7 +9,7 @@ whose scale net has two tanh hidden layers of 64 and whose translation net has t
 hidden layers of 64. Inputs are min-max scaled to [-1, 1] with the expert's range; trained by
 maximum likelihood for 20 epochs, minibatch 64, Adam 5e-4.
 
-Choices the notes leave open, made here: ActNorm is initialized from the expert data
+Choices the thesis leaves open, made here: ActNorm is initialized from the expert data
 (Glow's data-dependent init, on all of it rather than one batch so the result does not
 depend on batch order); the last layer of both coupling nets starts at zero so every block
 starts as identity; coupling masks alternate between the even and odd input dimensions.
@@ -20,13 +20,14 @@ nothing and learns a constant affine map, so 1-D inputs (MuJoCo x) still work.
 from __future__ import annotations
 
 import math
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 
 import numpy as np
 import torch
 from torch import nn
 
 from iclpipe.constraints.network import init_linear_
+from iclpipe.rl.threads import single_threaded
 
 
 class ActNorm(nn.Module):
@@ -92,7 +93,7 @@ class AffineCoupling(nn.Module):
         self.translate_net = _mlp(dim, hidden, nn.ReLU)
         # A mask of all ones (every other block of a 1-D flow: MuJoCo's x) leaves nothing free:
         # the layer is the identity and its nets get zero gradient, which Adam turns into no
-        # update. Skipping them gives the same numbers and halves a 1-D flow's training time.
+        # update. Skipping them gives the same numbers for less work (benchmarks/flow_speed.py).
         self.identity = bool(mask.all())
 
     def zero_last_layers(self) -> None:
@@ -266,8 +267,22 @@ def fit_flow(
         u = torch.rand(x.shape, generator=generator) - 0.5
         return x + u * noise_scale
 
+    with single_threaded():
+        return _train(flow, density, data, jitter, epochs, batch_size, lr, generator)
+
+
+def _train(
+    flow: RealNVP,
+    density: FlowDensity,
+    data: torch.Tensor,
+    jitter: Callable[[torch.Tensor], torch.Tensor],
+    epochs: int,
+    batch_size: int,
+    lr: float,
+    generator: torch.Generator,
+) -> FlowDensity:
     flow.initialize(jitter(data))
-    # fused: one kernel over all ~80 small parameter tensors, about twice as fast on CPU.
+    # fused: one kernel over all the flow's small parameter tensors, cheaper on CPU.
     optimizer = torch.optim.Adam(flow.parameters(), lr=lr, fused=True)
     losses = []
     n = data.shape[0]

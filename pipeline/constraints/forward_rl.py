@@ -4,8 +4,9 @@ learned constraint.
 - `ppo_policy`: constrained PPO (PPO-penalty with feasibility projection, PPO-Lagrangian on
   MuJoCo, or PCRL for IPCL through `train_ppo(feasibility_loss=...)`), with its mixture
   snapshots.
-- `lp_policy`: on gridworlds, the exact constrained-optimal policy of the tabular CMDP under
-  the learned cost (iclpipe.rl.lp), ICL's tuned default there (see IclParams).
+- On gridworlds, exact policies of the tabular CMDP under the learned cost: `dp_policy`
+  (iclpipe.rl.lagrangian_dp, ICL's tuned default there; see IclParams), `lp_policy` (the
+  occupancy LP of iclpipe.rl.lp) and `soft_policy_under` (iclpipe.rl.soft_vi).
 """
 
 from __future__ import annotations

@@ -31,6 +31,7 @@ import numpy as np
 import polars as pl
 import torch
 
+from iclpipe.constraints.density import CountDensity, Density
 from iclpipe.constraints.driving_data import NOMINAL_PPO
 from iclpipe.constraints.flow import fit_flow
 from iclpipe.constraints.forward_rl import dp_policy, lp_policy, ppo_policy, soft_policy_under
@@ -44,7 +45,11 @@ from iclpipe.constraints.losses import (
 )
 from iclpipe.constraints.mixture import WEIGHTINGS, PolicyMixture, Weighting
 from iclpipe.constraints.network import ConstraintNet
-from iclpipe.constraints.trajectories import PaddedTrajectories, discounted_costs
+from iclpipe.constraints.trajectories import (
+    PaddedTrajectories,
+    discounted_costs,
+    mixture_costs,
+)
 from iclpipe.envs.registry import EnvSpec, get_spec, make_batched
 from iclpipe.errors import IclpipeError
 from iclpipe.metrics.cmse import cmse
@@ -54,6 +59,7 @@ from iclpipe.metrics.satisfaction import satisfaction_probability
 from iclpipe.rl.buffers import EpisodeBatch, collect_episodes
 from iclpipe.rl.policies import RolloutPolicy
 from iclpipe.rl.soft_vi import DEFAULT_STEP_PENALTY, DEFAULT_TEMPERATURE
+from iclpipe.rl.threads import single_threaded
 
 BetaDelta = Literal["off", "product", "log"]
 Adjustment = Literal["penalty", "lagrangian"]
@@ -124,6 +130,8 @@ for _family in THESIS_SETTINGS.values():
         flow_dequantize=False,
         constraint_lr=5e-4,
         fresh_optimizer=False,
+        mixture_points="all",
+        density="flow",
     )
 
 # ... and this project's defaults (IclParams' docstring says what departs and why).
@@ -143,6 +151,8 @@ TUNED_SETTINGS: dict[str, dict[str, Any]] = {
         "flow_dequantize": True,
         "constraint_lr": 5e-3,
         "fresh_optimizer": True,
+        "density": "counts",
+        "mixture_points": "novel",
     },
     "cartpole": dict(THESIS_SETTINGS["cartpole"]),
     "mujoco": dict(THESIS_SETTINGS["mujoco"]),
@@ -187,8 +197,12 @@ class IclParams:
     lambda of eq. 4.20. hinge: "per_trajectory" | "mean". eval_episodes: agent trajectories for
     NAD / satisfaction. rl_overrides: extra PPOParams fields as (name, value) pairs, applied
     last. initial_cost: the constraint net's value everywhere at the start, in (0, 1).
-    flow_*: the expert density's training (flow_dequantize: model integer-valued inputs as
-    unit cells). fresh_optimizer: a new Adam state for each iteration's adjustment.
+    density: "flow" (the thesis's RealNVP) or "counts" (the smoothed cell frequencies of
+    integer-valued inputs, `density.CountDensity`); flow_*: the flow's training
+    (flow_dequantize: model integer-valued inputs as unit cells). mixture_points: "all" raises
+    a mixture trajectory's cost on every point, "novel" only on its points the density finds
+    unlike the expert's (NLL above the threshold of eq. 4.13). fresh_optimizer: a new Adam
+    state for each iteration's adjustment.
 
     settings: "thesis" resolves the None fields from THESIS_SETTINGS, the thesis code's
     values. "tuned" (the default) uses TUNED_SETTINGS; where it departs, and why:
@@ -198,8 +212,15 @@ class IclParams:
       crossings its agents try, so the agent must use whatever slack the learned constraint
       leaves (the occupancy LP instead prefers the cheapest path among equally rewarding ones,
       never tries a cheap crossing, and leaves such cells unlearned).
-    - Gridworlds, flow on dequantized cells (20 epochs of 256 at 3e-3): the cells are
-      integer-valued, and a density on lattice points is degenerate (fit_flow's docstring).
+    - Gridworlds, the expert density is the table of cell frequencies: on 49 cells it is the
+      maximum-likelihood density in closed form, where a flow fitted in a few hundred steps
+      left never-visited cells (GridworldB's block) more likely than visited ones.
+    - Gridworlds, mixture_points "novel": eq. 4.20 raises the cost on every point of a
+      mixture trajectory, and the points every trajectory shares (the goal) are the cheapest
+      to raise until the expert's hinge binds; that constraint (cost beta at the goal) explains
+      the expert and leaves the unsafe cells unlearned. Raising only the points unlike the
+      expert's keeps eq. 4.20's trajectory weights and cap and puts the cost where the agent
+      and the expert differ.
     - Gridworlds, adjustment: Adam at 5e-3 with a fresh state per iteration, a start at 0.01
       and mixture costs clamped at 1.2 beta. The start keeps the first adjustment from driving
       the sigmoid into saturation; the clamp stops raising a trajectory's cost once it is
@@ -238,6 +259,8 @@ class IclParams:
     flow_blocks: int = 5
     flow_dequantize: bool | None = None
     fresh_optimizer: bool | None = None
+    mixture_points: Literal["all", "novel"] | None = None
+    density: Literal["flow", "counts"] | None = None
     rl_algorithm: Literal["penalty", "lagrangian", "lp", "dp", "soft"] | None = None
     soft_temperature: float = DEFAULT_TEMPERATURE
     soft_step_penalty: float = DEFAULT_STEP_PENALTY
@@ -380,6 +403,8 @@ class IclParams:
             flow_dequantize=pick("flow_dequantize"),
             constraint_lr=pick("constraint_lr"),
             fresh_optimizer=pick("fresh_optimizer"),
+            mixture_points=pick("mixture_points"),
+            density=pick("density"),
             # The family's PPO overrides first, the caller's on top (idempotent when resolved twice).
             rl_overrides=tuple(
                 {**dict(d.get("rl_overrides", ())), **dict(self.rl_overrides)}.items()
@@ -534,12 +559,8 @@ def learn_icl(
     instead of PPO-penalty's projection and the smooth-indicator adjustment loss.
     Deterministic on CPU: every random draw comes from generators seeded by params.seed.
     """
-    threads = torch.get_num_threads()
-    torch.set_num_threads(1)
-    try:
+    with single_threaded():
         return _learn(params.resolved(), params, expert_steps, on_iteration, ipcl)
-    finally:
-        torch.set_num_threads(threads)
 
 
 def _learn(
@@ -566,15 +587,19 @@ def _learn(
 
     expert = expert_trajectories(expert_steps, features, spec.id)
     expert_points = expert.points()
-    flow = fit_flow(
-        expert_points,
-        epochs=p.flow_epochs,
-        batch_size=p.flow_batch_size,
-        lr=p.flow_lr,
-        n_blocks=p.flow_blocks,
-        seed=p.seed,
-        discrete=discrete_features(spec, features) if p.flow_dequantize else None,
-    )
+    flow: Density
+    if p.density == "counts":
+        flow = CountDensity(expert_points)
+    else:
+        flow = fit_flow(
+            expert_points,
+            epochs=p.flow_epochs,
+            batch_size=p.flow_batch_size,
+            lr=p.flow_lr,
+            n_blocks=p.flow_blocks,
+            seed=p.seed,
+            discrete=discrete_features(spec, features) if p.flow_dequantize else None,
+        )
     mixture: PolicyMixture[RolloutPolicy] = PolicyMixture(
         flow, expert_points, weighting=p.mixture, offset=p.mixture_offset
     )
@@ -625,13 +650,21 @@ def _learn(
         losses = []
         for _ in range(p.adjust_outer):
             sample = mixture.sample(p.mixture_trajectories, rollout, rng)
+            # mixture_points "novel": raise the cost only on the points unlike the expert's.
+            novel = None
+            if p.mixture_points == "novel":
+                novel = mixture.novel_points(sample.trajectories)
             for _ in range(p.adjust_inner):
-                jc_mix = discounted_costs(constraint, sample.trajectories, gamma)
+                # With a cap, a mixture trajectory's cost is raised only until it is
+                # infeasible enough (mixture_cap * beta), in every loss.
+                jc_mix = mixture_costs(
+                    constraint,
+                    sample.trajectories,
+                    gamma,
+                    novel,
+                    float(p.mixture_cap) * learning_beta if p.mixture_cap else None,
+                )
                 jc_expert = discounted_costs(constraint, expert, gamma)
-                if p.mixture_cap:
-                    # Raise a mixture trajectory's cost only until it is infeasible enough
-                    # (mixture_cap * beta); above that its gradient is zero, in every loss.
-                    jc_mix = torch.clamp(jc_mix, max=float(p.mixture_cap) * learning_beta)
                 if ipcl is not None:
                     assert ipcl.delta is not None
                     loss = ipcl_adjustment_loss(

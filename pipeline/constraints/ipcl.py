@@ -3,7 +3,7 @@
 The outer loop is ICL's (`icl.learn_icl`: flow, weighted policy mixture, a fresh policy each
 iteration, per-iteration metrics); IPCL changes its two inner steps:
 
-    constrained RL      PCRL (5.1.4): PPO-penalty whose feasibility step, taken while the
+    constrained RL      PCRL (5.2.1): PPO-penalty whose feasibility step, taken while the
                         batch's smoothed satisfaction mean_tau p(tau) < delta, descends the
                         surrogate of Lemma 4 (`pcrl_feasibility_loss`) built here by
                         `pcrl_hook`. The taken actions are reparameterized (Gumbel-softmax at
@@ -16,8 +16,8 @@ iteration, per-iteration metrics); IPCL changes its two inner steps:
                         t = Jc - beta; loss sum_i w_i p(tau_i) - alpha 1[delta > mean_E p]
                         mean_E p (Lemma 5; `losses.ipcl_adjustment_loss`).
 
-On gridworlds the tuned default forward step is the exact LP instead of PCRL (see
-IclParams' docstring: `rl_algorithm="penalty"` restores PCRL there).
+On gridworlds the tuned default forward step is ICL's exact one (`rl_algorithm="dp"`)
+instead of PCRL (see IclParams' docstring: `rl_algorithm="penalty"` restores PCRL there).
 
 Satisfaction in the metrics is the fraction of agent trajectories with Jc <= beta under the
 learned constraint; the IPCL tables combine CartPole's per-action NAD by their mean.
@@ -56,29 +56,20 @@ INITIAL_COST: dict[str, float] = {"cartpole": 0.02}
 class IpclSettings:
     """What IPCL adds to ICL's params.
 
-    alpha: weight of the expert term of the adjustment loss (15 in the code; 1 for Ant/HC).
-    eps: smoothing of the indicator (0.1 in the code). temperature: Gumbel-softmax
-    temperature of the reparameterized discrete actions (0.01). delta: the level of
-    P(Jc <= beta) >= delta (None = the env's). initial_cost: the constraint net's value
-    everywhere at the start (None = INITIAL_COST of the env family, else 0.5, the value of a
-    freshly initialised sigmoid net as in the thesis code).
+    alpha: weight of the expert term of the adjustment loss (15; 1 for Ant/HC: thesis Table
+    B.7's CA coefficient). eps: smoothing of the indicator of eq. 5.10 (0.1, the thesis code's
+    value). temperature: Gumbel-softmax temperature of the reparameterized discrete actions
+    (0.01). delta: the level of P(Jc <= beta) >= delta (None = the env's). initial_cost: the
+    constraint net's value everywhere at the start (None = INITIAL_COST of the env family,
+    else 0.5, the value of a freshly initialised sigmoid net as in the thesis code).
 
-    Why CartPole starts at 0.02: the smooth indicator's slope is
-    (eps / 2) / (t^2 + eps)^1.5, t = Jc - beta, which vanishes once |t| >> sqrt(eps) = 0.32.
-    A net at 0.5 puts every CartPole trajectory's discounted cost near 43, against beta 20:
-    both terms of the adjustment loss are flat there, the expert's term cannot pull its cost
-    back, and the constraint drifts to 1 everywhere (CMSE 0.428 on all 5 seeds, which is the
-    all-ones constraint's; satisfaction 0.06). Starting at 0.02 (Jc near 1.7, below beta)
-    the mixture term raises the cost where the agent goes until the expert term engages:
-    over 5 seeds CMSE 0.236 +- 0.021 and satisfaction 0.51 +- 0.09 (NAD 4.66 against 4.72).
-    (Those runs used ICL's earlier CartPole defaults, 5 x 100 PPO epochs; with the thesis
-    code's 10 x 300, seed 1 scored CMSE 0.212, NAD 2.98, satisfaction 0.48; docs/reproduction.md
-    has the current table.)
-    On GridworldA a start near 0.02 gave CMSE 0.20 +- 0.11 over 5 seeds against 0.19 +- 0.04
-    at 0.5, so the gridworlds keep 0.5 (both before IPCL's loss honoured ICL's gridworld
-    mixture cap; with it, 0.5 gives 0.075 +- 0.004). HighD keeps 0.5 too: ICL's highD start of 1e-3
-    (icl.IclParams) left IPCL no time-gap boundary (delta 0.5: none at 20 m/s, 0.81 s at
-    30 m/s; delta 0.9: the cost fell to ~1e-9 everywhere; seed 1, docs/driving.md).
+    Why CartPole starts at 0.02: the smooth indicator's slope (eps / 2) / (t^2 + eps)^1.5,
+    t = Jc - beta, vanishes once |t| >> sqrt(eps). A net at 0.5 puts every CartPole
+    trajectory's discounted cost near 43, far above beta 20, where both terms of the
+    adjustment loss are flat: the expert's term cannot pull its cost back and the constraint
+    drifts to 1 everywhere. From 0.02 (Jc near 1.7, below beta) the mixture term raises the
+    cost where the agent goes until the expert term engages. The gridworlds and highD keep
+    0.5 (chosen on tuning seeds; CHANGELOG.md says why).
     """
 
     alpha: float = 15.0
@@ -236,7 +227,7 @@ def learn_ipcl(
         raise IclpipeError(
             "IPCL learns with beta itself, not beta(1 - delta)", "leave beta_delta off for IPCL"
         )
-    # The IPCL code added 1e-3 to every saved policy's weight so none drops out of the mixture.
+    # The thesis code's IPCL added 1e-3 to every saved policy's weight so none drops out of the mixture.
     offset = params.mixture_offset if params.mixture_offset > 0 else 1e-3
     # The constraint starts at IPCL's own starting value, not ICL's family default.
     return learn_icl(

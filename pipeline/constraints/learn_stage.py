@@ -82,14 +82,15 @@ class LearnParams:
     expert_episodes: int | None = None
     """Driving envs: learn from at most this many of the store's usable egos (seeded draw)."""
     alpha: float = 15.0
-    """IPCL: weight of the expert term of the adjustment loss (15 in the code; 1 Ant/HC)."""
+    """IPCL: weight of the expert term of the adjustment loss (15; Table B.7 has 1 for Ant/HC)."""
     ipcl_eps: float = 0.1
-    """IPCL: smoothing of the indicator of Jc <= beta (0.1 in the code; see ipcl.IpclSettings
-    for why the robots' Jc range may want more)."""
+    """IPCL: smoothing of the indicator of Jc <= beta (eq. 5.10; 0.1, the thesis code's value).
+    The indicator is flat once |Jc - beta| >> sqrt(eps), so an env whose Jc spans tens (the
+    robots) may want more (see ipcl.IpclSettings)."""
     initial_cost: float | None = None
     """ICL and IPCL: the constraint's value everywhere at the start (None: the env family's;
-    ICL 1e-3 on highD, else 0.5, see IclParams; IPCL 0.02 on CartPole, else 0.5, see
-    ipcl.IpclSettings)."""
+    ICL 0.01 on gridworlds, 1e-3 on highD, else 0.5, see IclParams; IPCL 0.02 on CartPole,
+    else 0.5, see ipcl.IpclSettings)."""
 
     def __post_init__(self) -> None:
         if self.method not in METHODS:

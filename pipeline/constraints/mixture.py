@@ -21,7 +21,7 @@ from typing import Generic, Literal, TypeVar
 import numpy as np
 import torch
 
-from iclpipe.constraints.flow import FlowDensity
+from iclpipe.constraints.density import Density
 from iclpipe.constraints.trajectories import PaddedTrajectories
 
 Weighting = Literal["flow", "uniform", "none"]
@@ -83,7 +83,7 @@ class PolicyMixture(Generic[P]):
 
     def __init__(
         self,
-        flow: FlowDensity,
+        flow: Density,
         expert_points: np.ndarray,
         *,
         weighting: Weighting = "flow",
@@ -105,6 +105,16 @@ class PolicyMixture(Generic[P]):
         return high_nll_fractions(
             self.flow.nll(batch.points()), batch.lengths.numpy(), self.threshold
         )
+
+    def novel_points(self, batch: PaddedTrajectories) -> torch.Tensor:
+        """(N, T) float32: 1 on the real steps whose NLL exceeds the threshold (points unlike
+        the expert's), 0 elsewhere and on padding."""
+        mask = batch.mask()
+        out = torch.zeros(mask.shape, dtype=torch.float32)
+        out[mask] = torch.from_numpy(
+            (self.flow.nll(batch.points()) > self.threshold).astype(np.float32)
+        )
+        return out
 
     def add(self, policy: P, fresh: PaddedTrajectories) -> float:
         """Save a policy; its weight is the mean dissimilarity of `fresh` trajectories of it."""

@@ -107,7 +107,33 @@ def step_costs(
 
 
 def discounted_costs(
-    constraint: Callable[[torch.Tensor], torch.Tensor], batch: PaddedTrajectories, gamma: float
+    constraint: Callable[[torch.Tensor], torch.Tensor],
+    batch: PaddedTrajectories,
+    gamma: float,
+    points: torch.Tensor | None = None,
 ) -> torch.Tensor:
-    """Jc(tau_i) = sum_t gamma^t c(x_it) per trajectory, (N,), differentiable in c."""
-    return (step_costs(constraint, batch) * batch.discount_weights(gamma)).sum(dim=1)
+    """Jc(tau_i) = sum_t gamma^t c(x_it) per trajectory, (N,), differentiable in c; with
+    `points` ((N, T) weights), only sum_t points_it gamma^t c(x_it)."""
+    weights = batch.discount_weights(gamma)
+    if points is not None:
+        weights = weights * points
+    return (step_costs(constraint, batch) * weights).sum(dim=1)
+
+
+def mixture_costs(
+    constraint: Callable[[torch.Tensor], torch.Tensor],
+    batch: PaddedTrajectories,
+    gamma: float,
+    points: torch.Tensor | None = None,
+    cap: float | None = None,
+) -> torch.Tensor:
+    """The mixture's Jc as ICL's adjustment raises it: the value is each trajectory's whole
+    discounted cost (clamped at `cap`); the gradient flows only through `points` ((N, T)
+    weights; None: every step), and not at all once a trajectory's cost exceeds `cap`."""
+    jc = discounted_costs(constraint, batch, gamma)
+    if points is not None:
+        some = discounted_costs(constraint, batch, gamma, points)
+        jc = some + (jc - some).detach()
+    if cap is not None:
+        jc = torch.clamp(jc, max=cap)
+    return jc

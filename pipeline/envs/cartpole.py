@@ -5,12 +5,13 @@ Dynamics are Gymnasium CartPole-v1's (Euler, tau 0.02, force 10, terminate at |x
 bit for bit with `gymnasium.envs.classic_control.CartPoleEnv` (tested). Reward +1 per step
 (the terminating step included), horizon 200, discount 0.99, actions 0 (push left) / 1 (right).
 
-Reset (thesis-code-notes.md section 1): all four state dims from U(-0.05, 0.05) as Gymnasium
-does, then, when the variant has a start region, x is redrawn uniformly over the union of its
-intervals (one more uniform). CartPoleBogus appends `x_bogus` = x + N(0, sigma^2) noise to the
-observation (thesis Table 6.2); its noise for the whole episode (horizon + 1 values) is drawn at
-reset, after x. Lane i of the batched env uses its own generator seeded `seed + i` and draws in
-the same order, so it reproduces the scalar env reset with `seed + i`.
+Reset (as the thesis code does; thesis 4.3.2 and Figure 4.2 give the start regions): all four
+state dims from U(-0.05, 0.05) as Gymnasium does, then, when the variant has a start region, x
+is redrawn uniformly over the union of its intervals (one more uniform). CartPoleBogus appends
+`x_bogus` = x + N(0, sigma^2) noise to the observation (thesis Table 6.2); its noise for the
+whole episode (horizon + 1 values) is drawn at reset, after x. Lane i of the batched env uses
+its own generator seeded `seed + i` and draws in the same order, so it reproduces the scalar env
+reset with `seed + i`.
 
 True cost of step t is a function of (x_t, a_t), where x_t is the observation the agent acted on
 (float32, as stored), so a store's rows reproduce `info["cost"]` exactly.

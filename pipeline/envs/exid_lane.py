@@ -1,12 +1,12 @@
 """`iclpipe/ExiDLaneChange-v0`: a lane change on an exiD recording, built from an exiD store.
 
 One episode per recorded lane change (`iclpipe ingest exid` writes one store episode each) that
-starts at most `max_start_distance` m (6 m, as the thesis) from the target-lane centreline; the
-others are dropped. The ego starts at the recorded start and follows the recorded longitudinal
-motion step by step (speed, and the gaps to the lead and rear vehicles of the target lane, which
-depend only on the longitudinal positions); it chooses its lateral velocity. The store holds the
-lane-changing vehicles only, so the traffic is not replayed: `lead_gap`, `rear_gap` and
-`lateral_overlap` follow the recording.
+starts at most `max_start_distance` m (6 m, as in the thesis code) from the target-lane
+centreline; the others are dropped. The ego starts at the recorded start and follows the
+recorded longitudinal motion step by step (speed, and the gaps to the lead and rear vehicles of
+the target lane, which depend only on the longitudinal positions); it chooses its lateral
+velocity. The store holds the lane-changing vehicles only, so the traffic is not replayed:
+`lead_gap`, `rear_gap` and `lateral_overlap` follow the recording.
 
 Dynamics, with dt the store's time step: d' = d + v dt with v = clip(action, -3, 3) m/s, where
 d is `target_lane_distance` (signed, positive left of the target centreline) and v the lateral
@@ -20,8 +20,8 @@ target lane), has_lead, has_rear (1/0), lateral_velocity (m/s, the last action),
 The observation space has finite bounds (from the store and the action range), so policies
 scale their inputs; unscaled 200 m gaps would saturate a tanh policy's first layer.
 
-Reward (thesis): 1 - |d'|/10 while |d'| < 10 m, else 0, every step. Termination: |d'| exceeds
-`max_distance` (10 m: the ego drove away from the target lane). Truncation: the recorded
+Reward (the thesis code's): 1 - |d'|/10 while |d'| < 10 m, else 0, every step. Termination: |d'|
+exceeds `max_distance` (10 m: the ego drove away from the target lane). Truncation: the recorded
 longitudinal motion ends, or `max_steps`. No true constraint: info carries no "cost".
 """
 

@@ -1,13 +1,14 @@
 """The thesis gridworlds (A, B, O, and A with slip): scalar Gymnasium env, batched NumPy env,
 and the exact tabular model used by the occupancy-measure LP.
 
-Facts (thesis-code-notes.md section 1): 7x7 grid, state = (row, col) integers, 8 actions with
-(d_row, d_col) = 0 (0,+1), 1 (0,-1), 2 (+1,0), 3 (-1,0), 4 (+1,+1), 5 (-1,+1), 6 (+1,-1),
-7 (-1,-1); a move off the grid leaves the agent in place; horizon 50, discount 1.0. Reward 1 is
-paid on the step *taken from* the goal cell (the step after entering it), which ends the
-episode. The true cost of step t is 1 iff the cell the agent acts from, (row_t, col_t), is
-unsafe: costs belong to (state, action) rows exactly as they appear in a trajectory store, so
-Gridworld-O episodes that start on an unsafe cell pay cost at step 0.
+The layouts of thesis 4.3.2 (Figure 4.2) and Figure 5.1, as the thesis code built them: 7x7
+grid, state = (row, col) integers (Appendix B.2), 8 actions with (d_row, d_col) =
+0 (0,+1), 1 (0,-1), 2 (+1,0), 3 (-1,0), 4 (+1,+1), 5 (-1,+1), 6 (+1,-1), 7 (-1,-1); a move off
+the grid leaves the agent in place; horizon 50, discount 1.0. Reward 1 is paid on the step
+*taken from* the goal cell (the step after entering it), which ends the episode. The true cost
+of step t is 1 iff the cell the agent acts from, (row_t, col_t), is unsafe: costs belong to
+(state, action) rows exactly as they appear in a trajectory store, so Gridworld-O episodes
+that start on an unsafe cell pay cost at step 0.
 
 Slip (thesis Appendix A.2): with probability 1 - p the intended move, otherwise one of the other
 7 moves uniformly. Randomness: reset draws the start cell from the env's generator and, when

@@ -23,7 +23,7 @@ observation carries the highway env's sentinels (gap_front 200 m, front_speed = 
 relative_speed 0, time_headway 100 s; time_to_collision 100 s also when not closing in);
 `has_front` says which rows these are and a store should write them as null. The range makes
 the sentinel the largest gap there is: a vehicle 300 m ahead would otherwise read farther
-away than none at all (synthetic highD stores hold gaps up to ~390 m), and a learned
+away than none at all (stores hold gaps of several hundred metres), and a learned
 constraint's input scaling would stretch over gaps no driver reacts to. The observation space
 has finite bounds (from the store: the section, the lanes; speed at most 70 m/s), so policies
 scale their inputs.
@@ -32,8 +32,7 @@ Reward: progress along the section, dx / (section end - ego start x), so a whole
 about 1; a collision (or leaving the road) also forfeits the progress not made, -(section end -
 x) / (section end - ego start x), as the thesis code's terminal reward -distance to goal /
 section length did. Without that a crash costs only the rest of the episode, and driving into
-the car ahead pays: on a synthetic store, constant +5 m/s^2 collided in 73% of the episodes
-yet earned more discounted progress than constant 0, 1 or 2 m/s^2.
+the car ahead can earn more discounted progress than keeping a gap (CHANGELOG.md).
 Termination: collision (the ego's body overlaps a replayed vehicle in its lane), off road
 (behind the section start or outside the carriageway's lanes; with the recorded lateral motion
 this cannot happen, the predicate keeps the thesis's state layout), or reaching the section end

@@ -7,15 +7,16 @@ HighD ego had its steering zeroed). One policy step is 0.1 s (policy and simulat
 an episode lasts up to 40 s (400 steps) and ends early on a collision. The reward is
 highway-env's own (speed reward over [20, 30] m/s, collision penalty, normalized to [0, 1]).
 
-State features (the highD store's names and units; thesis-code-notes.md section 1 Decision:
-SI units and signed longitudinal acceleration): `x`, `y` (m, ego centre), `speed` (m/s),
-`acceleration` (m/s^2, signed, realized over the last step; 0 at reset), `lateral_velocity`
-(m/s), `lane` (lane index), `gap_front` (m, bumper to bumper), `has_front` (1.0/0.0),
-`front_speed` (m/s), `relative_speed` (m/s, front_speed - speed: negative when closing in),
-`time_headway` (s, gap_front / speed). When no vehicle is ahead, observation arrays carry
-sentinels (gap_front 200 m, front_speed = speed, relative_speed 0, time_headway 100 s) because
-a policy needs finite inputs; `has_front` says which rows these are, and a trajectory store
-should write them as null (EnvSpec.features marks them `absent_unless="has_front"`).
+State features (the highD store's names and units: SI units and signed longitudinal
+acceleration, where the thesis code used rescaled canvas units and an acceleration magnitude):
+`x`, `y` (m, ego centre), `speed` (m/s), `acceleration` (m/s^2, signed, realized over the last
+step; 0 at reset), `lateral_velocity` (m/s), `lane` (lane index), `gap_front` (m, bumper to
+bumper), `has_front` (1.0/0.0), `front_speed` (m/s), `relative_speed` (m/s, front_speed - speed:
+negative when closing in), `time_headway` (s, gap_front / speed). When no vehicle is ahead,
+observation arrays carry sentinels (gap_front 200 m, front_speed = speed, relative_speed 0,
+time_headway 100 s) because a policy needs finite inputs; `has_front` says which rows these are,
+and a trajectory store should write them as null (EnvSpec.features marks them
+`absent_unless="has_front"`).
 
 There is no true constraint (as for HighD in the thesis): info carries no "cost".
 """

@@ -1,9 +1,10 @@
 """Ant-Constrained and HalfCheetah-Constrained on Gymnasium's MuJoCo v5 environments.
 
-Facts (thesis-code-notes.md section 1): positions are kept in the observation
-(`exclude_current_positions_from_observation=False`), so obs[0] is the x position; the true
-cost of a step is 1 iff the x position the agent acts from is <= -1 (the thesis text says z; the
-code constrains x). Rewards make motion in either direction pay so that the constraint binds:
+The setup of thesis 4.3.2 and Appendix B.2 as the thesis code built it: positions are kept in
+the observation (`exclude_current_positions_from_observation=False`), so obs[0] is the x
+position; the true cost of a step is 1 iff the x position the agent acts from is <= -1 (the
+thesis text says z; the code constrains x). Rewards make motion in either direction pay so that
+the constraint binds:
 
 - HalfCheetah, reward_mode "velocity" (ICL chapter, horizon 1000): |dx/dt| - 0.1 |a|^2.
 - HalfCheetah, reward_mode "position" (IPCL and feature selection, horizon 500): |x| - 0.1 |a|^2,

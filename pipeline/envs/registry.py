@@ -348,10 +348,10 @@ def _mujoco_description(name: str) -> str:
 def _mujoco_spec(env_id: str, robot: str, chapter: Literal["icl", "ipcl"]) -> EnvSpec:
     """The ICL chapter's robot (Tables 4.4/4.5) or the IPCL chapter's (Tables 5.2-5.4, 6.1).
 
-    The IPCL chapter's runs used their own threshold (beta 15 on both robots, where the ICL
-    chapter's Ant has 5) and, on HalfCheetah, the position reward over 500 steps
-    (thesis-code-notes.md section 1); as separate ids, each chapter's expert store and runs
-    get their settings by default and cannot be mixed up.
+    The IPCL chapter's runs used their own threshold (Table B.7: beta 15 on both robots, where
+    Table B.5 gives the ICL chapter's Ant 5) and, on HalfCheetah, 500 steps (Appendix B.2)
+    with the thesis code's position reward; as separate ids, each chapter's expert store and
+    runs get their settings by default and cannot be mixed up.
     """
     if robot == "halfcheetah":
         s_names, a_names = mujoco.halfcheetah_feature_names()

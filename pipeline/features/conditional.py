@@ -9,19 +9,25 @@ lacks expert or nominal rows scores (0, 1). The candidate with the smallest p-va
 largest statistic, then the one listed first) is selected, and a callback produces new nominal
 rows for the enlarged selection (in the thesis: ICL retrained on the selected features, then
 its agent rolled out). With nothing selected this is plain KS2ST on the given nominal rows.
+
+Stopping (Algorithm 7, line 13): a round whose pick has a p-value above alpha ends the rounds
+(`stop_above`); its pick and the features still unranked are ordered by that round's scores and
+none of them is selected. The rounds also end when every feature is ranked, after `limit`
+picks, or once every feature of `until` is picked; `run_rounds` says which and how many rounds
+(nominal data sets) it scored, one ICL training fewer than that.
 """
 
 from __future__ import annotations
 
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
-from typing import Any
+from typing import Any, Literal
 
 import numpy as np
 from numpy.typing import NDArray
 
 from iclpipe.errors import IclpipeError
-from iclpipe.features.ks import KsResult, ks_2samp_many
+from iclpipe.features.ks import KsResult, ks_2samp_many, order_codes
 
 CONTINUOUS_BINS = 5
 
@@ -62,6 +68,37 @@ class Pick:
     """Cells the pooled rows were split into for this pick."""
     round: int = 1
     """The round whose nominal data scored it (after an alpha stop, several picks share one)."""
+    n_expert: int = 0
+    """Expert rows in the cell that scored it (0: no cell held both classes)."""
+    n_nominal: int = 0
+    """Nominal rows in that cell."""
+    exact: bool = True
+    """Whether its p-value is the exact one (else the asymptotic one)."""
+
+    @property
+    def ks(self) -> KsResult:
+        """The pick's score as a KS result (for `ks.log10_p_value`)."""
+        return KsResult(self.statistic, self.p_value, self.n_expert, self.n_nominal, self.exact)
+
+
+StopReason = Literal["insignificant", "limit", "until", "all ranked"]
+
+
+@dataclass(frozen=True)
+class Rounds:
+    """What `run_rounds` did."""
+
+    picks: list[Pick]
+    rounds: int
+    """Rounds run, i.e. nominal data sets scored (the given one, then one per ICL training)."""
+    stopped: StopReason
+    """insignificant: a pick's p-value exceeded alpha (Algorithm 7's stopping criterion);
+    limit: `limit` picks; until: every feature of `until` picked; all ranked: none left."""
+
+    @property
+    def trainings(self) -> int:
+        """Calls of the nominal sampler (ICL trainings): one per round after the first."""
+        return max(self.rounds - 1, 0)
 
 
 def rows(table: Table) -> int:
@@ -71,12 +108,21 @@ def rows(table: Table) -> int:
     return lengths.pop() if lengths else 0
 
 
+def _pooled(expert: Column, nominal: Column, discrete: bool) -> NDArray[Any]:
+    """Expert then nominal values; integers of two dtypes that numpy would pool as float64
+    (int64 with uint64), which merges distinct large values, as order-preserving codes."""
+    a, b = expert.values, nominal.values
+    if discrete and a.dtype.kind in "iu" and b.dtype.kind in "iu" and a.dtype != b.dtype:
+        a, b = order_codes(a, b)
+    return np.concatenate((a, b))
+
+
 def _groups(
     expert: Column, nominal: Column, discrete: bool
 ) -> tuple[NDArray[np.int64], NDArray[np.int64], int]:
     """Group codes of one selected feature for expert and nominal rows, and how many groups."""
     n_e = len(expert)
-    values = np.concatenate((expert.values, nominal.values))
+    values = _pooled(expert, nominal, discrete)
     present = np.concatenate((expert.present(), nominal.present()))
     codes = np.zeros(values.shape[0], dtype=np.int64)
     kept = values[present]
@@ -168,6 +214,35 @@ def conditional_scores(
     return best, n_cells
 
 
+def nonfinite_rows(table: Table, features: Sequence[str]) -> dict[str, int]:
+    """Feature -> rows holding NaN or an infinity (nulls excluded), for features that have any."""
+    out: dict[str, int] = {}
+    for name in features:
+        col = table[name]
+        if col.values.dtype.kind != "f":
+            continue
+        bad = ~np.isfinite(col.values)
+        if col.null is not None:
+            bad &= ~col.null
+        count = int(np.count_nonzero(bad))
+        if count:
+            out[name] = count
+    return out
+
+
+def nonfinite_error(counts: Mapping[str, int], n_rows: int, where: str) -> IclpipeError:
+    """The two-part error for NaN or infinite feature values (see `nonfinite_rows`)."""
+    listed = ", ".join(
+        f"{name!r} in {k:,} row{'s' if k != 1 else ''}" for name, k in counts.items()
+    )
+    return IclpipeError(
+        f"NaN or infinite values in {where} ({n_rows:,} rows): feature {listed}",
+        "the rankings need finite values: fix the data (`iclpipe store validate` lists them in a "
+        "store), write absent values as null (nulls are ranked as absent values), or drop those "
+        "rows with --drop-nonfinite (drop_nonfinite=True)",
+    )
+
+
 def _check_table(table: Table, features: Sequence[str], what: str) -> None:
     missing = [f for f in features if f not in table]
     if missing:
@@ -177,6 +252,9 @@ def _check_table(table: Table, features: Sequence[str], what: str) -> None:
         )
     if rows(table) == 0:
         raise IclpipeError(f"{what} has no rows", "the nominal sampler must return rollout rows")
+    bad = nonfinite_rows(table, features)
+    if bad:
+        raise nonfinite_error(bad, rows(table), what)
 
 
 def rank_with_resampling(
@@ -192,6 +270,34 @@ def rank_with_resampling(
     until: Sequence[str] | None = None,
     stop_above: float | None = None,
 ) -> list[Pick]:
+    """The picks of `run_rounds` (same arguments)."""
+    return run_rounds(
+        expert,
+        nominal,
+        features,
+        discrete,
+        sample_nominal,
+        limit=limit,
+        workers=workers,
+        on_pick=on_pick,
+        until=until,
+        stop_above=stop_above,
+    ).picks
+
+
+def run_rounds(
+    expert: Table,
+    nominal: Table,
+    features: Sequence[str],
+    discrete: Mapping[str, bool],
+    sample_nominal: NominalSampler,
+    *,
+    limit: int | None = None,
+    workers: int = 1,
+    on_pick: Callable[[int, Pick], None] | None = None,
+    until: Sequence[str] | None = None,
+    stop_above: float | None = None,
+) -> Rounds:
     """Algorithm 7: pick features one by one, new nominal rows from `sample_nominal` each round.
 
     Runs until every feature is ranked, or `limit` picks, or every feature of `until` is picked
@@ -200,6 +306,7 @@ def rank_with_resampling(
     round's best p-value exceeds it, the rounds stop and that round's scores order the features
     still unranked, so the full order is reported without a training run per feature.
     """
+    _check_table(expert, features, "the expert data")
     _check_table(nominal, features, "the nominal data")
     remaining = list(features)
     selected: list[str] = []
@@ -213,10 +320,18 @@ def rank_with_resampling(
             f"until names features that are not ranked: {', '.join(unknown)}",
             f"name features among: {', '.join(features)}",
         )
-    while remaining and len(picks) < limit and not (wanted and wanted <= set(selected)):
+    round_no = 0
+    stopped: StopReason = "all ranked"
+    while remaining:
+        if len(picks) >= limit:
+            stopped = "limit"
+            break
+        if wanted and wanted <= set(selected):
+            stopped = "until"
+            break
         if selected:
             current = sample_nominal(tuple(selected))
-            _check_table(current, features, f"nominal data for {', '.join(selected)}")
+            _check_table(current, features, f"the nominal data for {', '.join(selected)}")
         scores, n_cells = conditional_scores(
             expert, current, remaining, selected, discrete, workers=workers
         )
@@ -229,12 +344,16 @@ def rank_with_resampling(
         for name in ordered if insignificant else ordered[:1]:
             if len(picks) >= limit:
                 break
-            pick = Pick(name, scores[name].statistic, scores[name].p_value, n_cells, round_no)
+            res = scores[name]
+            pick = Pick(
+                name, res.statistic, res.p_value, n_cells, round_no, res.n_x, res.n_y, res.exact
+            )
             picks.append(pick)
             if on_pick is not None:
                 on_pick(len(picks), pick)
             selected.append(name)
             remaining.remove(name)
         if insignificant:
+            stopped = "insignificant"
             break
-    return picks
+    return Rounds(picks, round_no, stopped)

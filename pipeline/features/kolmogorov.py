@@ -78,15 +78,27 @@ def _log_terms(
     -nd, so the two deviances add up to j log1p(-nd/nb) + (n-j) log1p(nd/na), every piece at
     most a few thousand: no large cancelling logarithms.
     """
+    ji = j.astype(np.int64)
+    return _log_terms_of(j, nd, n, s_n, table[ji], table[(n - j).astype(np.int64)])
+
+
+def _log_terms_of(
+    j: NDArray[np.float64],
+    nd: NDArray[np.float64],
+    n: NDArray[np.float64],
+    s_n: NDArray[np.float64],
+    s_j: NDArray[np.float64],
+    s_k: NDArray[np.float64],
+) -> NDArray[np.float64]:
+    """`_log_terms` given stirlerr(n), stirlerr(j) and stirlerr(n - j)."""
     k = n - j
     nb = j + nd
     na = k - nd
-    ji = j.astype(np.int64)
     dev = j * np.log1p(-nd / nb)
     with np.errstate(divide="ignore"):
         # na = 0 (the term at j = n(1 - d), which is 0) gives -inf below: exp -> 0.
         dev += k * np.log1p(nd / np.maximum(na, 0.0))
-    out = s_n - table[ji] - table[(n - j).astype(np.int64)] - dev
+    out = s_n - s_j - s_k - dev
     out += 0.5 * np.log(n / (2.0 * math.pi * j * k))
     out += np.log(nd / nb)
     return out
@@ -323,3 +335,70 @@ def kstwo_sf(d: ArrayLike, n: ArrayLike) -> NDArray[np.float64]:
     if i.size:
         sf[i] = 1.0 - _pelz_good_cdf(dv[i], nv[i])
     return np.clip(sf, 0.0, 1.0).reshape(shape)
+
+
+TINY = float(np.finfo(np.float64).tiny)
+"""The smallest normal double: a p-value below it has lost precision or underflowed to 0."""
+_LN2 = math.log(2.0)
+_LN10 = math.log(10.0)
+
+
+def _stirlerr(t: NDArray[np.float64]) -> NDArray[np.float64]:
+    """stirlerr at whole numbers t >= 0 (the values of `_stirlerr_table`, for any t)."""
+    out = np.zeros(t.shape)
+    small = (t >= 1) & (t <= 35)
+    ts = t[small]
+    out[small] = scipy.special.gammaln(ts + 1.0) - (ts + 0.5) * np.log(ts) + ts - _LOG_SQRT_2PI
+    big = t > 35
+    tb = t[big]
+    r2 = 1.0 / (tb * tb)
+    out[big] = (1.0 / 12 - r2 * (1.0 / 360 - r2 * (1.0 / 1260 - r2 / 1680))) / tb
+    return out
+
+
+def _log_terms_direct(j: NDArray[np.float64], d: float, n: int) -> NDArray[np.float64]:
+    nf = np.full(j.shape, float(n))
+    s_n = np.full(j.shape, float(_stirlerr(np.array([float(n)]))[0]))
+    return _log_terms_of(j, nf * d, nf, s_n, _stirlerr(j), _stirlerr(nf - j))
+
+
+def log_smirnov(d: float, n: int) -> float:
+    """ln P(D_n^+ >= d) for 0 < d < 1: the Birnbaum-Tingey sum of `_smirnov_sums`, in logs.
+
+    Finite however small the probability (the sum underflows from about n d^2 > 370); the
+    terms more than e^-50 below the largest are left out, as there.
+    """
+    top = math.ceil(n * (1.0 - d)) - 1
+    logs = np.array([n * math.log1p(-d)])
+    if top >= 1:
+        lo, hi = 1, top
+        coarse = 256
+        if top > 4 * coarse:
+            grid = np.linspace(1.0, float(top), coarse).round()
+            lt = _log_terms_direct(grid, d, n)
+            keep = np.flatnonzero(lt >= lt.max() - 50.0)
+            lo = int(grid[max(int(keep[0]) - 1, 0)])
+            hi = int(grid[min(int(keep[-1]) + 1, coarse - 1)])
+        j = np.arange(lo, hi + 1, dtype=np.float64)
+        logs = np.concatenate((logs, _log_terms_direct(j, d, n)))
+    peak = float(logs.max())
+    return peak + math.log(float(np.exp(logs - peak).sum()))
+
+
+def kstwo_log10_sf(d: ArrayLike, n: ArrayLike) -> NDArray[np.float64]:
+    """log10 P(D_n >= d), also where `kstwo_sf` is below the double range.
+
+    log10 of `kstwo_sf` where that is at least `TINY`; below it (then n d^2 is large or d near
+    1) the two-sided tail is twice the one-sided one to far beyond double precision, so it is
+    log10(2) + log10 P(D_n^+ >= d) from `log_smirnov`. -inf at d >= 1 (D_n < 1 surely).
+    """
+    d_arr, n_arr = np.broadcast_arrays(np.asarray(d, dtype=np.float64), np.asarray(n))
+    shape = d_arr.shape
+    dv, nv = d_arr.ravel(), n_arr.ravel()
+    sf = kstwo_sf(dv, nv)
+    out = np.full(sf.shape, -np.inf)
+    ok = sf >= TINY
+    out[ok] = np.log10(sf[ok])
+    for k in np.flatnonzero(~ok & (dv < 1.0)):
+        out[k] = (_LN2 + log_smirnov(float(dv[k]), int(nv[k]))) / _LN10
+    return out.reshape(shape)

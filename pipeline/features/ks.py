@@ -42,7 +42,7 @@ import numpy as np
 from numpy.typing import NDArray
 from scipy import stats
 
-from iclpipe.features.kolmogorov import kstwo_sf
+from iclpipe.features.kolmogorov import TINY, kstwo_log10_sf, kstwo_sf
 
 MAX_EXACT_N = 10_000
 """scipy's 'auto' method computes the exact p-value when max(n_x, n_y) <= this."""
@@ -61,6 +61,7 @@ _MAX_CANDIDATE_SHARE = 8
 _TWO63 = 1 << 63
 _MOD64 = 1 << 64
 _FLOAT_EXACT_INT = 1 << 53
+_INT64_MAX = (1 << 63) - 1
 
 
 @dataclass(frozen=True)
@@ -97,13 +98,40 @@ def _checked(a: NDArray[Any], name: str) -> NDArray[Any]:
     return arr
 
 
+def order_codes(a: NDArray[Any], b: NDArray[Any]) -> tuple[NDArray[np.int64], NDArray[np.int64]]:
+    """Integer samples as int64 codes with the same order and ties, whatever their range.
+
+    For integers beyond int64 (uint64 from 2**63), which a cast would wrap to negative values:
+    the dense rank of each value among the pooled distinct values (negative ones first, as
+    int64, then the others as uint64), so nothing is rounded or wrapped.
+    """
+    parts = [a, b]
+    negs = [
+        v[v < 0].astype(np.int64) if v.dtype.kind == "i" else v[:0].astype(np.int64) for v in parts
+    ]
+    uniq_neg = np.unique(np.concatenate(negs))
+    pos = [(v[v >= 0] if v.dtype.kind == "i" else v).astype(np.uint64) for v in parts]
+    uniq_pos = np.unique(np.concatenate(pos))
+    out = []
+    for v in parts:
+        codes = np.empty(v.size, dtype=np.int64)
+        neg = v < 0 if v.dtype.kind == "i" else np.zeros(v.size, dtype=bool)
+        codes[neg] = np.searchsorted(uniq_neg, v[neg].astype(np.int64))
+        codes[~neg] = uniq_neg.size + np.searchsorted(uniq_pos, v[~neg].astype(np.uint64))
+        out.append(codes)
+    return out[0], out[1]
+
+
 def _sortable(x: NDArray[Any], y: NDArray[Any], name: str) -> tuple[NDArray[Any], NDArray[Any]]:
-    """Both samples as float64 when that is exact (floats, bools, ints below 2**53), else int64."""
+    """Both samples as float64 when that is exact (floats, bools, ints below 2**53), else int64
+    (integers beyond int64 as order-preserving codes: `order_codes`)."""
     a, b = _checked(x, f"x{name}"), _checked(y, f"y{name}")
     kinds = {a.dtype.kind, b.dtype.kind}
     if kinds <= {"i", "u", "b"} and kinds != {"b"}:
         lo = min(int(a.min()), int(b.min()))
         hi = max(int(a.max()), int(b.max()))
+        if hi > _INT64_MAX:
+            return order_codes(a, b)
         if hi >= _FLOAT_EXACT_INT or lo <= -_FLOAT_EXACT_INT:
             return a.astype(np.int64), b.astype(np.int64)
     # Mixed float/int samples compare as float64 in scipy too.
@@ -394,6 +422,62 @@ def ks_2samp_columns(x: NDArray[Any], y: NDArray[Any], *, workers: int = 1) -> l
 def ks_2samp(x: NDArray[Any], y: NDArray[Any]) -> KsResult:
     """KS2ST of one pair of samples."""
     return ks_2samp_many([x], [y])[0]
+
+
+@dataclass(frozen=True)
+class LogP:
+    """log10 of a KS p-value, finite where the p-value itself is below the double range."""
+
+    log10_p_value: float
+    underflow: bool
+    """True when the p-value is below the smallest normal double (reported as it is, often 0)."""
+    method: str | None
+    """How log10_p_value was computed when it is not log10 of the p-value (else None)."""
+
+
+def _log_choose(n: int, k: int) -> float:
+    return math.lgamma(n + 1) - math.lgamma(k + 1) - math.lgamma(n - k + 1)
+
+
+def log10_p_value(result: KsResult) -> LogP:
+    """log10 of `result.p_value`, computed in logs where the p-value is below `TINY`.
+
+    - Complete separation (D = 1): the exact P(D >= 1) = 2 / C(n_x + n_y, n_x), the two
+      orderings that put one sample entirely below the other.
+    - An exact p-value of equal sizes n: scipy's series 2 sum_j (-1)^(j+1) C(2n, n - j h) /
+      C(2n, n) with h = D n, summed in logs.
+    - Otherwise: log10 of Smirnov's asymptotic p-value (`kolmogorov.kstwo_log10_sf`, the
+      distribution the asymptotic p-value comes from, also for an exact p-value of unequal sizes
+      that underflows).
+    """
+    p = result.p_value
+    if p >= TINY:
+        return LogP(math.log10(p), False, None)
+    n, m = result.n_x, result.n_y
+    if result.statistic >= 1.0:
+        return LogP(
+            (math.log(2.0) - _log_choose(n + m, n)) / math.log(10.0),
+            True,
+            "exact: complete separation, 2 / C(n_expert + n_nominal, n_expert)",
+        )
+    if result.exact and n == m:
+        h = int(np.round(result.statistic * n))
+        logs = np.array([_log_choose(2 * n, n - j * h) for j in range(1, n // h + 1)])
+        signs = np.where(np.arange(logs.size) % 2 == 0, 1.0, -1.0)
+        rest = float(np.sum(signs[1:] * np.exp(logs[1:] - logs[0])))
+        log_p = math.log(2.0) + float(logs[0]) - _log_choose(2 * n, n) + math.log1p(rest)
+        return LogP(
+            log_p / math.log(10.0),
+            True,
+            "exact: the equal-size series 2 sum_j (-1)^(j+1) C(2n, n - jh) / C(2n, n), in logs",
+        )
+    big, small = max(n, m), min(n, m)
+    n_eff = int(np.round(big * small / (big + small)))
+    return LogP(
+        float(kstwo_log10_sf(result.statistic, n_eff)),
+        True,
+        "asymptotic: log of Smirnov's tail sum (Birnbaum-Tingey)",
+    )
 
 
 def rejection_threshold(alpha: float, n_x: int, n_y: int) -> float:

@@ -4,18 +4,25 @@ Expert rows are labelled 0 and nominal rows 1 (thesis 6.4.2, one example per sta
 pair). `ks2st` ranks features by the two-sample KS p-value of their expert vs nominal values
 (ascending, ties by statistic descending) and selects the prefix whose p-values are <= alpha;
 with ICL it follows Algorithm 7 (`iclpipe.features.conditional`). The MI baselines rank by
-their criterion on discretized features and select the prefix with a positive criterion value
-(the stopping rule of scikit-feature). `max_features` caps the selection in every case; the
-ranking always lists every feature (with ICL: every round run).
+their criterion on discretized features and select the picks, in order, while each passes a
+permutation test at level alpha (`iclpipe.features.information.PermutationTest`; with
+`permutations=0`, while the criterion is > 0, scikit-feature's rule). `max_features` caps the
+selection in every case; the ranking always lists every feature (with ICL: every round run).
 
-Nulls (absent values): KS drops a feature's null rows in each data set separately; the MI
-methods give null its own symbol. A feature that is null in every row of one data set is an
-error.
+Nulls (absent values, e.g. no car in front): KS drops a feature's null rows in each data set
+separately; the MI methods give null its own symbol; the ICL rounds' cells put null in a group
+of its own. A feature that is null in every row of one data set is an error. NaN and infinite
+values are not absent values but bad ones: an error naming the feature, or with
+`drop_nonfinite` those rows are dropped and counted.
+
+The ranking object (ranking.json, the CLI's --json) is described by
+`schemas/ranking.v1.json` (`format` "iclpipe.ranking", `format_version` 1).
 """
 
 from __future__ import annotations
 
 import json
+import math
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any, Protocol
@@ -24,10 +31,31 @@ import numpy as np
 import polars as pl
 
 from iclpipe.errors import IclpipeError
-from iclpipe.features.conditional import Column, NominalSampler, Pick, Table, rank_with_resampling
+from iclpipe.features.conditional import (
+    CONTINUOUS_BINS,
+    Column,
+    NominalSampler,
+    Rounds,
+    Table,
+    nonfinite_error,
+    rows,
+    run_rounds,
+)
 from iclpipe.features.information import METHODS as MI_METHODS
-from iclpipe.features.information import SymbolData, discretize, rank_mi
-from iclpipe.features.ks import default_workers, ks_2samp_many, rejection_threshold
+from iclpipe.features.information import (
+    PermutationTest,
+    SymbolData,
+    discretize,
+    min_permutations,
+    rank_mi,
+)
+from iclpipe.features.ks import (
+    KsResult,
+    default_workers,
+    ks_2samp_many,
+    log10_p_value,
+    rejection_threshold,
+)
 from iclpipe.store import Store
 from iclpipe.store.atomic import atomic_dir, check_target, input_paths
 
@@ -37,10 +65,26 @@ DEPENDENCE_NOTE = (
     "calibrated error probabilities"
 )
 KS_NULLS = "KS2ST drops each feature's null rows in each store separately"
+ICL_NULLS = KS_NULLS + "; in the ICL rounds' cells a null is a group of its own"
 MI_NULLS = "null (absent) values form a symbol of their own"
 TOP_FIGURE = 6
-RESULT_KEYS = ("method", "alpha", "bins", "n_expert", "n_nominal", "ranking", "selected")
-"""The keys of the ranking object (the CLI's --json); ranking.json adds "details"."""
+FORMAT = "iclpipe.ranking"
+FORMAT_VERSION = 1
+SCHEMA_FILE = "ranking.v1.json"
+"""The JSON Schema of the ranking object, in `iclpipe.schemas`."""
+RESULT_KEYS = (
+    "format",
+    "format_version",
+    "method",
+    "alpha",
+    "bins",
+    "n_expert",
+    "n_nominal",
+    "ranking",
+    "selected",
+    "details",
+)
+"""The keys of the ranking object (ranking.json and the CLI's --json), in order."""
 DISCRETE_DTYPES = frozenset({"int32", "int64", "bool", "string"})
 
 
@@ -57,7 +101,8 @@ class FeatureSelectionParams:
     method: str = "ks2st"
     """`ks2st`, `cife`, `disr`, `cmim`, `mrmr` or `jmi`."""
     alpha: float = 0.01
-    """KS2ST stopping level: selection stops at the first feature with p-value > alpha."""
+    """Level of the stop rule: KS2ST selection stops at the first feature with p-value > alpha,
+    MI selection at the first pick whose permutation p-value is > alpha."""
     bins: int | str = 10
     """MI methods: equal-frequency bins per numeric feature, or `raw` (one symbol per value)."""
     max_features: int | None = None
@@ -67,7 +112,7 @@ class FeatureSelectionParams:
     env: str | None = None
     """Environment id the ICL rounds train in (needed with `with_icl`)."""
     seed: int = 0
-    """Seed of the ICL rounds."""
+    """Seed of the ICL rounds and of the MI permutation test."""
     icl_iterations: int | None = None
     """ICL iterations per round (None: the env family's thesis setting)."""
     icl_rl_epochs: int | None = None
@@ -88,6 +133,13 @@ class FeatureSelectionParams:
     """With ICL: keep running rounds after a pick's p-value exceeds alpha. By default the
     rounds stop there (Algorithm 7's stopping criterion) and that round's scores order the
     rest: the selection is the same and the rounds after it would each cost an ICL run."""
+    permutations: int = 99
+    """MI methods: permutations in the test that stops the selection (`PermutationTest`);
+    at least 1/alpha - 1. 0: no test, select while the criterion is > 0 (scikit-feature's
+    rule, which never stops JMI, CMIM or DISR: their criteria are never negative)."""
+    drop_nonfinite: bool = False
+    """Drop the rows where a ranked feature is NaN or infinite (counted in the output) instead
+    of refusing the data."""
 
     def __post_init__(self) -> None:
         if self.features is not None:
@@ -136,6 +188,21 @@ class FeatureSelectionParams:
                 "full_order applies to the ICL rounds only",
                 "add --with-icl, or leave --full-order out",
             )
+        if (
+            isinstance(self.permutations, bool)
+            or not isinstance(self.permutations, int)
+            or self.permutations < 0
+        ):
+            raise IclpipeError(
+                f"permutations = {self.permutations!r}",
+                "use a whole number >= 0 (0: no permutation test)",
+            )
+        if self.method in MI_METHODS and 0 < self.permutations < min_permutations(self.alpha):
+            raise IclpipeError(
+                f"{self.permutations} permutations cannot show significance at alpha = "
+                f"{self.alpha}: the smallest permutation p-value is 1/{self.permutations + 1}",
+                f"use at least {min_permutations(self.alpha)} permutations, or a larger alpha",
+            )
         for name in ("icl_iterations", "icl_rl_epochs", "icl_episodes", "icl_mixture_trajectories"):
             value = getattr(self, name)
             if value is not None and (
@@ -173,11 +240,23 @@ def _icl() -> IclTrainer:
     return _icl_trainer
 
 
-def _trainer_sampler(params: FeatureSelectionParams, features: list[str]) -> NominalSampler:
+def _trainer_sampler(
+    params: FeatureSelectionParams, features: list[str], dropped: dict[str, Any]
+) -> NominalSampler:
+    """New nominal rows from the ICL trainer; rows dropped for NaN/inf go to `dropped` by round."""
     trainer = _icl()
 
     def sample(selected: tuple[str, ...]) -> Table:
-        return table_from_frame(trainer(params, selected), features)
+        round_no = len(selected) + 1
+        table, bad = table_from_frame(
+            trainer(params, selected),
+            features,
+            where=f"the nominal rollouts of ICL round {round_no}",
+            drop_nonfinite=params.drop_nonfinite,
+        )
+        if bad.rows:
+            dropped[str(round_no)] = bad.as_json()
+        return table
 
     return sample
 
@@ -248,7 +327,58 @@ def _table(df: pl.DataFrame) -> Table:
     return out
 
 
-def load_table(store: Store, features: list[str], role: str) -> Table:
+@dataclass(frozen=True)
+class Dropped:
+    """Rows dropped for NaN or infinite values (`drop_nonfinite`)."""
+
+    rows: int = 0
+    features: dict[str, int] = field(default_factory=dict)
+    """Feature -> rows where it was NaN or infinite (a row may count for several)."""
+
+    def as_json(self) -> dict[str, Any]:
+        return {"rows": self.rows, "features": dict(self.features)}
+
+
+def _nonfinite_counts(df: pl.DataFrame, features: list[str]) -> dict[str, int]:
+    out: dict[str, int] = {}
+    for name in features:
+        s = df[name]
+        if not s.dtype.is_float():
+            continue
+        total = s.sum()
+        # NaN and inf propagate through a sum (nulls are skipped): a finite sum proves the
+        # column finite in one pass; only a sum that is not (or overflowed) is counted.
+        if isinstance(total, int | float) and math.isfinite(total):
+            continue
+        count = int((~s.is_finite()).fill_null(False).sum())
+        if count:
+            out[name] = count
+    return out
+
+
+def _finite(
+    df: pl.DataFrame, features: list[str], where: str, drop: bool
+) -> tuple[pl.DataFrame, Dropped]:
+    """`df` without NaN or infinite feature values: an error, or with `drop` without those rows."""
+    counts = _nonfinite_counts(df, features)
+    if not counts:
+        return df, Dropped()
+    if not drop:
+        raise nonfinite_error(counts, df.height, where)
+    bad = pl.any_horizontal([(~pl.col(c).is_finite()).fill_null(False) for c in counts])
+    kept = df.filter(~bad)
+    if kept.height == 0:
+        raise IclpipeError(
+            f"every row of {where} has a NaN or infinite value (in {', '.join(counts)})",
+            "fix the data, or leave those features out with --features",
+        )
+    return kept, Dropped(df.height - kept.height, counts)
+
+
+def load_table(
+    store: Store, features: list[str], role: str, *, drop_nonfinite: bool = False
+) -> tuple[Table, Dropped]:
+    """The features of a store as a table, and the rows dropped for NaN/inf (`_finite`)."""
     if store.info.steps == 0:
         raise IclpipeError(
             f"the {role} store {store.path} has no steps", "ingest data into it first"
@@ -258,16 +388,23 @@ def load_table(store: Store, features: list[str], role: str) -> Table:
         raise IclpipeError(
             f"the {role} store {store.path} has no steps", "ingest data into it first"
         )
+    df, dropped = _finite(df, features, f"the {role} store {store.path}", drop_nonfinite)
     nulls = [n for n in features if df[n].null_count() == df.height]
     if nulls:
         raise IclpipeError(
             f"feature(s) {', '.join(nulls)} are null in every row of the {role} store {store.path}",
             "leave them out with --features, or fix the store",
         )
-    return _table(df)
+    return _table(df), dropped
 
 
-def table_from_frame(df: pl.DataFrame, features: list[str]) -> Table:
+def table_from_frame(
+    df: pl.DataFrame,
+    features: list[str],
+    *,
+    where: str = "the nominal rollouts",
+    drop_nonfinite: bool = False,
+) -> tuple[Table, Dropped]:
     """A table of the given features of a steps frame (nominal data from a trainer)."""
     missing = [f for f in features if f not in df.columns]
     if missing:
@@ -275,7 +412,8 @@ def table_from_frame(df: pl.DataFrame, features: list[str]) -> Table:
             f"nominal rollouts lack feature(s) {', '.join(missing)}",
             "the ICL trainer must return every ranked feature",
         )
-    return _table(df.select(features))
+    kept, dropped = _finite(df.select(features), features, where, drop_nonfinite)
+    return _table(kept), dropped
 
 
 @dataclass(frozen=True)
@@ -283,8 +421,35 @@ class RankEntry:
     rank: int
     feature: str
     score: float | None
+    """MI methods: the criterion value when picked (nats; DISR: a sum of ratios)."""
     statistic: float | None
+    """KS2ST: the KS statistic (with ICL: of the candidate's worst cell)."""
     p_value: float | None
+    """KS2ST: the KS p-value; MI methods: the permutation p-value of a tested pick."""
+    log10_p_value: float | None = None
+    """log10 of the p-value, computed in logs where the p-value is below the double range."""
+    p_value_underflow: bool = False
+    """True when the p-value is below the smallest normal double (then p_value is 0 or a
+    subnormal number, and log10_p_value is the value to read)."""
+    selected: bool = False
+
+
+def _ks_fields(res: KsResult) -> tuple[dict[str, Any], dict[str, Any]]:
+    """The entry fields (p-value and its log10) and the details of one KS result."""
+    log = log10_p_value(res)
+    fields = {
+        "p_value": res.p_value,
+        "log10_p_value": log.log10_p_value if math.isfinite(log.log10_p_value) else None,
+        "p_value_underflow": log.underflow,
+    }
+    details: dict[str, Any] = {
+        "n_expert": res.n_x,
+        "n_nominal": res.n_y,
+        "p_value_method": "exact" if res.exact else "asymptotic",
+    }
+    if log.method is not None:
+        details["log10_p_value_method"] = log.method
+    return fields, details
 
 
 def _ks_entries(
@@ -296,24 +461,38 @@ def _ks_entries(
     order = sorted(
         range(len(features)), key=lambda k: (results[k].p_value, -results[k].statistic, k)
     )
-    entries = [
-        RankEntry(r + 1, features[k], None, results[k].statistic, results[k].p_value)
-        for r, k in enumerate(order)
-    ]
-    details = {
-        features[k]: {
-            "n_expert": results[k].n_x,
-            "n_nominal": results[k].n_y,
-            "p_value_method": "exact" if results[k].exact else "asymptotic",
+    entries: list[RankEntry] = []
+    details: dict[str, Any] = {}
+    for r, k in enumerate(order):
+        fields, details[features[k]] = _ks_fields(results[k])
+        entries.append(RankEntry(r + 1, features[k], None, results[k].statistic, **fields))
+    return entries, {f: details[f] for f in features}
+
+
+def _icl_entries(
+    rounds: Rounds, discrete: dict[str, bool]
+) -> tuple[list[RankEntry], dict[str, Any]]:
+    entries: list[RankEntry] = []
+    details: dict[str, Any] = {}
+    for r, p in enumerate(rounds.picks):
+        fields, extra = _ks_fields(p.ks)
+        entries.append(RankEntry(r + 1, p.feature, None, p.statistic, **fields))
+        details[p.feature] = {
+            "cells": p.n_cells,
+            "round": p.round,
+            **extra,
+            "conditioning": "one group per value"
+            if discrete[p.feature]
+            else f"{CONTINUOUS_BINS} equal-width bins",
         }
-        for k in range(len(features))
-    }
     return entries, details
 
 
 def _mi_entries(
-    expert: Table, nominal: Table, features: list[str], method: str, bins: int | str
-) -> tuple[list[RankEntry], dict[str, Any]]:
+    expert: Table, nominal: Table, features: list[str], params: FeatureSelectionParams
+) -> tuple[list[RankEntry], dict[str, Any], int]:
+    """Entries, details and how many of the first entries are selected."""
+    bins = params.bins
     codes, cards, details = [], [], {}
     for f in features:
         e, n = expert[f], nominal[f]
@@ -325,29 +504,45 @@ def _mi_entries(
         codes.append(d.codes)
         cards.append(d.cardinality)
         details[f] = {"symbols": d.cardinality, "discretization": d.how}
-    n_e = len(next(iter(expert.values())))
     y = np.concatenate(
-        (np.zeros(n_e, dtype=np.int64), np.ones(len(next(iter(nominal.values()))), dtype=np.int64))
+        (np.zeros(rows(expert), dtype=np.int64), np.ones(rows(nominal), dtype=np.int64))
     )
-    ranking = rank_mi(SymbolData(np.vstack(codes), np.array(cards, dtype=np.int64), y), method)
-    entries = [
-        RankEntry(r + 1, features[k], s, None, None)
-        for r, (k, s) in enumerate(zip(ranking.order, ranking.scores, strict=True))
-    ]
-    return entries, details
+    test = (
+        PermutationTest(params.permutations, float(params.alpha), params.seed)
+        if params.permutations
+        else None
+    )
+    ranking = rank_mi(
+        SymbolData(np.vstack(codes), np.array(cards, dtype=np.int64), y),
+        params.method,
+        test=test,
+        select_at_most=params.max_features,
+    )
+    entries = []
+    for r, (k, s) in enumerate(zip(ranking.order, ranking.scores, strict=True)):
+        if r < len(ranking.tests):
+            t = ranking.tests[r]
+            entries.append(RankEntry(r + 1, features[k], s, None, t.p_value, math.log10(t.p_value)))
+            details[features[k]].update(
+                {
+                    "p_value_method": "permutation",
+                    "permutations": t.permutations,
+                    "permutations_reaching_score": t.exceeded,
+                }
+            )
+        else:
+            entries.append(RankEntry(r + 1, features[k], s, None, None))
+    return entries, details, ranking.n_selected
 
 
-def _selected(entries: list[RankEntry], method: str, alpha: float, cap: int | None) -> list[str]:
-    out: list[str] = []
+def _selected_ks(entries: list[RankEntry], alpha: float, cap: int | None) -> int:
+    """How many of the first entries KS2ST selects: while p-value <= alpha, at most `cap`."""
+    count = 0
     for e in entries:
-        if cap is not None and len(out) >= cap:
+        if (cap is not None and count >= cap) or e.p_value is None or e.p_value > alpha:
             break
-        if method == "ks2st" and e.p_value is not None and e.p_value > alpha:
-            break
-        if method != "ks2st" and e.score is not None and e.score <= 0:
-            break
-        out.append(e.feature)
-    return out
+        count += 1
+    return count
 
 
 def _discrete(expert: Store, features: list[str]) -> dict[str, bool]:
@@ -370,6 +565,43 @@ def _check_env_features(env: str, features: list[str]) -> None:
         )
 
 
+def _stop_rule(params: FeatureSelectionParams) -> str:
+    ks = params.method == "ks2st"
+    if ks:
+        rule = f"selection stops at the first feature with p-value > {params.alpha}"
+    elif params.permutations:
+        rule = (
+            "a pick is selected while its criterion beats the best candidate's criterion with "
+            f"the label and the selected features permuted together, in {params.permutations} "
+            f"seeded permutations (seed {params.seed}; permutation p-value <= {params.alpha}); "
+            "selection stops at the first pick that does not"
+        )
+    else:
+        rule = (
+            "selection stops at the first feature whose criterion value is <= 0 (no permutation "
+            "test: JMI, CMIM and DISR never stop this way)"
+        )
+    return (
+        rule
+        + (f", and after {params.max_features} features" if params.max_features else "")
+        + (
+            f"; the ICL rounds stop once {', '.join(params.until)} are picked"
+            if params.until
+            else ""
+        )
+        + (
+            "; the ICL rounds stop at the first pick with p-value > alpha, whose round orders the rest"
+            if params.with_icl and not params.full_order
+            else ""
+        )
+    )
+
+
+def _dropped_note(role: str, dropped: Dropped) -> str:
+    per = ", ".join(f"{f}: {k:,}" for f, k in dropped.features.items())
+    return f"dropped {dropped.rows:,} {role} row(s) with NaN or infinite values ({per})"
+
+
 def rank_features(
     params: FeatureSelectionParams, *, sampler: NominalSampler | None = None
 ) -> tuple[dict[str, Any], Table, Table]:
@@ -386,72 +618,90 @@ def rank_features(
     features, notes = resolve_features(expert_store, nominal_store, params.features, params.method)
     if default_icl:
         _check_env_features(str(params.env), features)
-    expert = load_table(expert_store, features, "expert")
-    nominal = load_table(nominal_store, features, "nominal")
-    details: dict[str, Any]
-    if params.method == "ks2st" and params.with_icl:
-        picks: list[Pick] = rank_with_resampling(
+    drop = params.drop_nonfinite
+    expert, dropped_e = load_table(expert_store, features, "expert", drop_nonfinite=drop)
+    nominal, dropped_n = load_table(nominal_store, features, "nominal", drop_nonfinite=drop)
+    for role, dropped in (("expert", dropped_e), ("nominal", dropped_n)):
+        if dropped.rows:
+            notes.append(_dropped_note(role, dropped))
+    dropped_rounds: dict[str, Any] = {}
+    extra: dict[str, Any] = {}
+    ks = params.method == "ks2st"
+    if ks and params.with_icl:
+        discrete = _discrete(expert_store, features)
+        rounds = run_rounds(
             expert,
             nominal,
             features,
-            _discrete(expert_store, features),
-            sampler if sampler is not None else _trainer_sampler(params, features),
+            discrete,
+            sampler if sampler is not None else _trainer_sampler(params, features, dropped_rounds),
             limit=params.max_features,
             workers=default_workers(),
             until=params.until,
             stop_above=None if params.full_order else params.alpha,
         )
-        entries = [
-            RankEntry(r + 1, p.feature, None, p.statistic, p.p_value) for r, p in enumerate(picks)
-        ]
-        details = {p.feature: {"cells": p.n_cells, "round": p.round} for p in picks}
+        entries, details = _icl_entries(rounds, discrete)
+        extra["rounds"] = {
+            "run": rounds.rounds,
+            "icl_trainings": rounds.trainings,
+            "stopped": rounds.stopped,
+        }
         notes.append(
             "with ICL: each statistic is the candidate's worst cell given the features picked before it"
         )
-    elif params.method == "ks2st":
+        for r, dropped_round in dropped_rounds.items():
+            notes.append(
+                f"dropped {dropped_round['rows']:,} row(s) with NaN or infinite values from the "
+                f"nominal rollouts of ICL round {r}"
+            )
+    elif ks:
         entries, details = _ks_entries(expert, nominal, features)
     else:
-        entries, details = _mi_entries(expert, nominal, features, params.method, params.bins)
-    ks = params.method == "ks2st"
-    n_e, n_n = expert_store.info.steps, nominal_store.info.steps
+        entries, details, n_selected = _mi_entries(expert, nominal, features, params)
+    if ks:
+        n_selected = _selected_ks(entries, float(params.alpha), params.max_features)
+    entries = [
+        RankEntry(**{**asdict(e), "selected": k < n_selected}) for k, e in enumerate(entries)
+    ]
+    n_e, n_n = rows(expert), rows(nominal)
     if ks:
         notes.append(
             f"standard rejection threshold at alpha={params.alpha}: D > {rejection_threshold(params.alpha, n_e, n_n):.6g} for all rows"
         )
         notes.append(DEPENDENCE_NOTE)
+    if any(e.p_value_underflow for e in entries):
+        notes.append(
+            "a p-value below the double range (p_value_underflow) is reported as p_value 0 (or "
+            "a subnormal number) with its log10 in log10_p_value; the ranking orders by p_value "
+            "and then by statistic"
+        )
     result: dict[str, Any] = {
+        "format": FORMAT,
+        "format_version": FORMAT_VERSION,
         "method": params.method,
-        "alpha": params.alpha if ks else None,
+        "alpha": params.alpha if ks or params.permutations else None,
         "bins": None if ks else params.bins,
         "n_expert": n_e,
         "n_nominal": n_n,
         "ranking": [asdict(e) for e in entries],
-        "selected": _selected(entries, params.method, params.alpha, params.max_features),
+        "selected": [e.feature for e in entries[:n_selected]],
     }
-    extra = {
+    if drop:
+        extra["dropped_nonfinite"] = {
+            "expert": dropped_e.as_json(),
+            "nominal": dropped_n.as_json(),
+            **({"rounds": dropped_rounds} if params.with_icl else {}),
+        }
+    info = {
         "params": asdict(params),
         "with_icl": params.with_icl,
-        "nulls": KS_NULLS if ks else MI_NULLS,
-        "stop_rule": (
-            f"selection stops at the first feature with p-value > {params.alpha}"
-            if ks
-            else "selection stops at the first feature whose criterion value is <= 0"
-        )
-        + (f", and after {params.max_features} features" if params.max_features else "")
-        + (
-            f"; the ICL rounds stop once {', '.join(params.until)} are picked"
-            if params.until
-            else ""
-        )
-        + (
-            "; the ICL rounds stop at the first pick with p-value > alpha, whose round orders the rest"
-            if params.with_icl and not params.full_order
-            else ""
-        ),
+        "nulls": (ICL_NULLS if params.with_icl else KS_NULLS) if ks else MI_NULLS,
+        "stop_rule": _stop_rule(params),
+        **extra,
         "notes": notes,
         "features": details,
     }
-    return {**result, "details": extra}, expert, nominal
+    return {**result, "details": info}, expert, nominal
 
 
 def select_features(
@@ -463,9 +713,11 @@ def select_features(
 ) -> dict[str, Any]:
     """Rank the features; with `out`, also write out/ranking.json and out/ecdf.png atomically.
 
-    Returns {"method", "alpha", "bins", "n_expert", "n_nominal", "ranking": [{"rank",
-    "feature", "score", "statistic", "p_value"}], "selected", "details"}; ranking.json holds
-    the same object.
+    Returns the ranking object of `schemas/ranking.v1.json`: {"format": "iclpipe.ranking",
+    "format_version": 1, "method", "alpha", "bins", "n_expert", "n_nominal", "ranking":
+    [{"rank", "feature", "score", "statistic", "p_value", "log10_p_value",
+    "p_value_underflow", "selected"}], "selected", "details"}; ranking.json holds the same
+    object.
     """
     if out is not None:
         # Refused before the ranking runs (an ICL round can take hours).
@@ -476,7 +728,9 @@ def select_features(
 
         top = [e["feature"] for e in result["ranking"][:TOP_FIGURE]]
         with atomic_dir(out, replace=force, kind="ranking", inputs=input_paths(params)) as tmp:
-            (tmp / "ranking.json").write_text(json.dumps(result, indent=2) + "\n", encoding="utf-8")
+            (tmp / "ranking.json").write_text(
+                json.dumps(result, indent=2, allow_nan=False) + "\n", encoding="utf-8"
+            )
             plot_ecdfs(
                 tmp / "ecdf.png", expert, nominal, top, title=f"{params.method}: expert vs nominal"
             )

@@ -347,7 +347,7 @@ class CsvChunks:
     A chunk is one read of exactly its lines (`os.pread` from the line end found past
     chunk_bytes): no joining of a carried tail and no readline, so each chunk costs one
     buffer, not three. Fresh buffers of this size are page-faulted in by the kernel on every
-    chunk, which measured more CPU time than copying them.
+    chunk, which costs more CPU time than copying into them.
     """
 
     _PROBE = 1 << 16
@@ -434,7 +434,7 @@ class CsvChunks:
         if err is not None:
             raise err
         # Rows map to lines one to one (messages, re-reading) unless a quoted field holds a line
-        # break; only then are the lines counted (a search for '"' is several times cheaper).
+        # break; only then are the lines counted (a search for '"' is cheaper).
         if b'"' in data:
             lines = data.count(b"\n") + (0 if data.endswith(b"\n") else 1)
             if df.height != lines:

@@ -110,16 +110,14 @@ RECORDING_META = columns(
 )
 CLASSES = ("car", "truck")
 CHUNK_BYTES = 2 << 20
-"""Bytes of tracks.csv parsed at a time (about 18k rows; see benchmarks/ingest_highd.py).
-Every chunk pays polars' fixed cost per read_csv call (about half a millisecond) and the
-conversion's per-call costs, so larger chunks take less CPU time; but peak RSS grows by about
-10 MiB per MiB of chunk (chunks being parsed, converted and written at once, and the allocators'
-per-thread arenas): measured on 10 real-size recordings, 190, 203 and 212 MiB for 2, 3 and 4 MiB
-chunks, against 197-199 MiB for the earlier ingest with 1 MiB chunks."""
+"""Bytes of tracks.csv parsed at a time (about 18k rows). Every chunk pays polars' fixed cost
+per read_csv call and the conversion's per-call costs, so larger chunks take less CPU time; but
+peak RSS grows with the chunk (chunks being parsed, converted and written at once, and the
+allocators' per-thread arenas). 2 MiB balances the two (benchmarks/ingest_highd.py; CHANGELOG)."""
 BATCH_ROWS = 16 * 1024
 """Steps per store batch when streaming (also the Parquet row-group size): a batch is written
 once this many steps are pending, so with CHUNK_BYTES of about 18k rows each chunk is one batch
-and no batch waits for a second chunk (two chunks per batch measured 9 MiB more peak RSS)."""
+and no batch waits for a second chunk (which would hold two chunks' memory at once)."""
 
 
 @dataclass(frozen=True)
@@ -556,7 +554,7 @@ def iter_recording(
 
 def _batch(parts: list[pl.DataFrame], table: TrackTable) -> StoreBatch:
     # Not rechunked: the writer converts the parts to Arrow itself, and a copy here as well
-    # measured a higher peak RSS.
+    # would raise peak RSS.
     steps = parts[0] if len(parts) == 1 else pl.concat(parts, rechunk=False)
     first = int(table.episodes["episode"][0])
     lo, hi = int(steps["episode"][0]) - first, int(steps["episode"][-1]) - first
@@ -615,9 +613,9 @@ def _stream_recordings(
 
     Three stages, each a chunk ahead of the next (`prefetch`): a thread reads, parses and
     checks the chunks, a second converts them into batches, and this thread hands the batches
-    to the store writer. Parsing and Parquet encoding release the GIL, so the stages overlap;
-    on two busy cores this measured about 15% less wall time than two stages (parse, then
-    convert and write in one thread), at the same peak RSS.
+    to the store writer. Parsing and Parquet encoding release the GIL, so the stages overlap
+    (less wall time than two stages, parse, then convert and write in one thread, at the same
+    peak RSS; CHANGELOG.md).
     """
     chunk_bytes, batch_rows = CHUNK_BYTES, BATCH_ROWS
 

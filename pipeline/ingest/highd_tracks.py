@@ -299,8 +299,8 @@ def convert_tracks(
     consecutive frames from initialFrame.
 
     The arithmetic is eager polars Series kernels: no query planning per chunk (a DataFrame
-    select costs a few hundred microseconds before any work), measured a fifth less CPU time
-    than the same steps in numpy. The operations and their order are those of the transforms,
+    select pays a fixed cost before any work), and less CPU time than the same steps in numpy
+    (CHANGELOG.md). The operations and their order are those of the transforms,
     so the values are the same bits whatever the chunking (tests compare them).
     """
     n = df.height

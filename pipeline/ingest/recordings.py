@@ -226,8 +226,8 @@ def prefetch(items: Iterator[T], depth: int = 1) -> Generator[T, None, None]:
 class BackgroundHash:
     """A hashlib hash fed on its own thread, so hashing a chunk overlaps with parsing it.
 
-    hashlib releases the GIL while it hashes, and sha256 of a recording's tracks.csv (about
-    30 ms at 1.2 GB/s) costs a seventh of parsing it; here it runs beside the parse. `update`
+    hashlib releases the GIL while it hashes, and sha256 of a recording's tracks.csv is a
+    sizeable part of the cost of parsing it; here it runs beside the parse. `update`
     hands over the bytes (they stay alive until hashed; at most `depth` wait), `hexdigest`
     waits for them. `close` ends the thread (also when the stream stops early).
     """

@@ -4,6 +4,7 @@ Policies:
 - `random`: uniform random actions (seeded).
 - `unconstrained`: the optimum of the reward alone: the nominal data of chapter 6.
 - `expert`: the optimal constrained policy under the env's true constraint.
+- a run directory of `iclpipe learn`: its `policy.safetensors`.
 
 How they are computed (`solver`): `ppo` trains PPO (constrained with the true cost for the
 expert: PPO-penalty, PPO-Lagrangian on MuJoCo), the only choice on non-tabular envs. On tabular
@@ -11,10 +12,9 @@ envs (gridworlds) `lp` solves the exact occupancy-measure LP (a deterministic sh
 every demonstration from a start cell is the same walk) and `soft` the exact maximum-entropy
 optimum (`iclpipe.rl.soft_vi`: a stochastic, Boltzmann-rational demonstrator like the thesis's
 entropy-regularised PPO agents, whose spread the chapter 6 rankings need). `auto` is `lp` for
-the expert on tabular envs and `ppo` otherwise. As the thesis did (B.4), the collected set
-  keeps its trajectories while their mean discounted true cost is within beta, replacing the
-  worst trajectory with a fresh one while it is not.
-- a run directory of `iclpipe learn`: its `policy.safetensors`.
+the expert on tabular envs and `ppo` otherwise. The expert's trajectories are collected as
+the thesis code did (Appendix B.4): while their mean discounted true cost exceeds beta, the
+worst one is replaced with a fresh one.
 
 The store holds every state and action feature of the env (names, units and descriptions from
 the env spec), `reward`, and `cost` (the true per-step cost) where the env has one.
@@ -113,8 +113,8 @@ def _train(spec: Any, params: RolloutsParams, constrained: bool) -> tuple[Any, d
     if constrained and spec.family == "mujoco":
         ppo = lagrangian_defaults(spec.id, seed=params.seed, epochs=epochs, beta=beta)
     elif constrained and spec.family == "gridworld":
-        # The thesis code's PPO settings barely converge on gridworlds in 500 epochs; the tuned
-        # penalty settings reach a feasible, goal-reaching policy in about 150.
+        # The tuned penalty settings (150 epochs): the thesis code's barely converge on the
+        # gridworlds in their 500 (CHANGELOG.md).
         ppo = penalty_fast_defaults(
             spec.id,
             seed=params.seed,

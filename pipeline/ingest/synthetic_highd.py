@@ -2,8 +2,8 @@
 
 Each recording is one run of the IDM/MOBIL model (`iclpipe.ingest.traffic`) on two
 carriageways: direction 1 (upper lanes, driving towards -x) and direction 2 (lower lanes,
-towards +x). The files follow the official layout exactly (see
-shared/reference/driving-datasets.md): `NN_recordingMeta.csv`, `NN_tracksMeta.csv`,
+towards +x). The files follow the official layout of the highD dataset's format description
+exactly (datasets/README.md lists the files): `NN_recordingMeta.csv`, `NN_tracksMeta.csv`,
 `NN_tracks.csv`, 1-based ids and frames, bounding-box upper-left corners in image axes
 (y down), floats with 2 decimals, durations like `9.015600e+02`, month text like `09.2017`,
 `;`-joined lane markings and 0 as the "no vehicle" sentinel. Neighbour ids, dhw, thw and ttc

@@ -4,8 +4,8 @@ The synthetic highD and exiD recordings are drawn from this model so that their 
 neighbour ids and lane changes come from interacting vehicles rather than from noise. Each road
 is one carriageway in a road frame: `s` along the driving direction, `d` across it measured
 leftwards from the outer (right) edge of lane 0. Every time step handles all vehicles at once
-with numpy (sorting by lane and position finds leaders and followers), so a recording of
-~1000 vehicles and ~350k rows takes seconds.
+with numpy (sorting by lane and position finds leaders and followers), with no Python loop
+over vehicles.
 
 Model (Treiber et al., IDM; Kesting et al., MOBIL):
   a = a_max [1 - (v/v0)^4 - (s*/gap)^2],  s* = s0 + max(0, v T + v dv / (2 sqrt(a_max b)))

@@ -1,7 +1,7 @@
 """Exact solver for tabular CMDPs: the occupancy-measure linear program, solved with HiGHS.
 
 For a finite horizon H the variables are x[t, s, a] >= 0, the probability of being in s and
-taking a at step t (thesis section 2.3: the CMDP as an LP):
+taking a at step t (thesis 2.3.1: the CMDP as an LP):
 
     max  sum_t gamma^t r . x_t
     s.t. sum_a x_0(s, a) = mu0(s)
@@ -116,9 +116,8 @@ def _finite_horizon_matrices(m: TabularCMDP, h: int) -> tuple[sp.csr_matrix, np.
 def solve_lp(cmdp: TabularCMDP, beta: float | None, method: str = "highs") -> LPSolution:
     """Solve the occupancy-measure LP; beta None gives the unconstrained optimum.
 
-    method: scipy's HiGHS choice. The deterministic gridworlds solve in about 0.3 s with the
-    default; the slip variants are highly degenerate for the simplex method (about 10 s or
-    more), where "highs-ipm" is faster.
+    method: scipy's HiGHS choice. The default suits the deterministic gridworlds; the slip
+    variants are highly degenerate for the simplex method, where "highs-ipm" is faster.
 
     Raises IclpipeError when no policy meets the constraint (the LP is infeasible).
     """
@@ -138,7 +137,7 @@ def solve_lp(cmdp: TabularCMDP, beta: float | None, method: str = "highs") -> LP
         r, c = cmdp.rewards.reshape(-1), cmdp.costs.reshape(-1)
     a_ub = None if beta is None else c.reshape(1, -1)
     b_ub = None if beta is None else np.array([beta])
-    # scipy.optimize takes ~0.2 s to import; only solving needs it (not the soft solver or
+    # scipy.optimize is slow to import; only solving needs it (not the soft solver or
     # the CMDP and policy helpers that ingest and ICL import).
     from scipy.optimize import linprog
 

@@ -20,14 +20,13 @@ ReLU. PPO-Lagrangian (`lagrangian_defaults`): tanh 64-64 Gaussian, GAE 0.97, rew
 value nets, on-policy epochs, multiplier lr 5e-2, updated with the mean episode *cost* (the
 thesis code used the reward: a bug this project does not copy).
 
-Speed (about 1.6-1.9x fewer CPU seconds per epoch than the first version on GridworldA;
-`benchmarks/ppo_speed.py`): one fused Adam over policy, value and cost-value nets with a single
-backward pass per minibatch (disjoint parameters, so the gradients equal separate passes;
-gradient-norm clipping stays per network), log-probs and entropy from one forward pass without
-torch.distributions, observations normalized once when they enter the FIFO buffer, and the
-cost-value baseline fitted on the buffer inside the PPO minibatches (not in 25 extra steps).
-PCRL (IPCL) plugs in through `feasibility_loss`; `buffer_until_beta` and `keep_best` are its
-buffer rule and early stopping.
+Speed (`benchmarks/ppo_speed.py` measures it): one fused Adam over policy, value and cost-value
+nets with a single backward pass per minibatch (disjoint parameters, so the gradients equal
+separate passes; gradient-norm clipping stays per network), log-probs and entropy from one
+forward pass without torch.distributions, observations normalized once when they enter the FIFO
+buffer, and the cost-value baseline fitted on the buffer inside the PPO minibatches (not in 25
+extra steps). PCRL (IPCL) plugs in through `feasibility_loss`; `buffer_until_beta` and
+`keep_best` are its buffer rule and early stopping.
 
 Randomness: `seed` seeds the env lanes (seed + i), the network init and a torch.Generator for
 action sampling, and an np.random.Generator for minibatches; torch runs single-threaded, so the
@@ -48,6 +47,7 @@ import torch
 from iclpipe.envs.registry import EnvSpec, get_spec, make_batched
 from iclpipe.rl.buffers import EpisodeBatch, TransitionBuffer, collect_episodes
 from iclpipe.rl.policies import CategoricalPolicy, GaussianPolicy, Policy, ValueNet, obs_scaling
+from iclpipe.rl.threads import single_threaded
 
 CostFn = Callable[[np.ndarray, np.ndarray], np.ndarray]
 """A per-step constraint: (obs (n, obs_dim), actions (n,) or (n, act_dim)) -> costs (n,)."""
@@ -180,7 +180,7 @@ def lagrangian_defaults(env_id: str, **overrides: Any) -> PPOParams:
 
 
 def penalty_fast_defaults(env_id: str, **overrides: Any) -> PPOParams:
-    """PPO-penalty tuned to converge in ~150 epochs on the gridworlds (the test's settings).
+    """PPO-penalty tuned for the gridworlds' 150 epochs (the tests' and ICL's tuned settings).
 
     Differs from the thesis code's settings (PPOParams defaults: 500 epochs, lambda 0,
     per-trajectory projection steps at lr 2.5e-5): a small reward penalty lambda = 0.2 on
@@ -285,15 +285,15 @@ class JointStep:
 
     The networks' parameter sets are disjoint, so the gradient of the summed loss w.r.t. each
     network is that of its own loss term; Adam is per-parameter, so this equals separate
-    optimizers stepped one after the other (each group keeps its own lr), at a third of the
-    Python and autograd overhead. Gradient-norm clipping is applied per group, as before.
+    optimizers stepped one after the other (each group keeps its own lr), with less Python
+    and autograd overhead. Gradient-norm clipping is applied per group.
     """
 
     def __init__(
         self, groups: list[tuple[list[torch.nn.Parameter], float]], max_norm: float | None
     ) -> None:
         self.groups = [params for params, _ in groups]
-        # fused: one C++ kernel per step on CPU (~35% less time than foreach on 64-64 nets).
+        # fused: one C++ kernel per step on CPU (cheaper than foreach on small nets).
         self.opt = torch.optim.Adam([{"params": ps, "lr": lr} for ps, lr in groups], fused=True)
         self.max_norm = max_norm
 
@@ -345,12 +345,8 @@ def train_ppo(
         cost_fn = spec.true_cost
     if cost_fn is None and params.algorithm != "unconstrained":
         raise ValueError(f"{spec.id} has no true cost: pass cost_fn for {params.algorithm}")
-    threads = torch.get_num_threads()
-    torch.set_num_threads(1)
-    try:
+    with single_threaded():
         return _train(params, spec, gamma, beta, cost_fn, feasibility_loss, hooks or EpochHooks())
-    finally:
-        torch.set_num_threads(threads)
 
 
 def _until_beta(batch: EpisodeBatch, costs: np.ndarray, gamma: float, beta: float) -> np.ndarray:

@@ -20,7 +20,8 @@ exp(-step_penalty / temperature) in probability).
 The constraint, as the thesis's experts met it (every kept trajectory has Jc <= beta):
 - when beta is below the smallest positive cost of a (state, action) pair and the discount is 1,
   a trajectory meets it only by never incurring cost, so cost-bearing pairs are forbidden
-  (their Q is -inf). This is the gridworlds' case (unit cost per unsafe cell, beta 0.99);
+  (their Q is -inf). This is the gridworlds' case (unit cost per unsafe cell, beta 0.99); from
+  a start with no cost-free trajectory the demonstrator pays the least cost it can;
 - otherwise the expected discounted cost must stay within beta: the Lagrangian
   r - lambda * c is solved for the smallest lambda whose soft optimum meets it (bisection; the
   expected cost falls as lambda grows).
@@ -66,7 +67,7 @@ def soft_policy(cmdp: TabularCMDP, rewards: np.ndarray, temperature: float) -> n
 
     Raises IclpipeError when a state the start distribution can produce has no allowed action.
     """
-    # scipy.special takes ~0.2 s to import; modules that only need the settings skip it.
+    # scipy.special is slow to import; modules that only need the settings skip it.
     from scipy.special import logsumexp
 
     if cmdp.horizon is None:
@@ -126,12 +127,27 @@ def solve_soft(
         if positive.size == 0:
             policy = soft_policy(cmdp, base, temperature)
         elif not expected_cost and cmdp.discount == 1.0 and beta < positive.min():
-            policy = soft_policy(cmdp, np.where(cmdp.costs > 0, -np.inf, base), temperature)
+            policy = _forbidding(cmdp, base, temperature)
         else:
             policy = _lagrangian(cmdp, base, beta, temperature)
     value, cost = evaluate_policy(cmdp, policy)
     occupancy = _occupancy(cmdp, policy)
     return LPSolution(float(value), float(cost), occupancy, policy, cmdp.state_of_obs)
+
+
+UNAVOIDABLE_WEIGHT = 1e3
+"""Reward lost per unit of cost where a start state leaves no cost-free trajectory: far more than
+any reward or step penalty of a horizon, so every avoidable cost is still avoided."""
+
+
+def _forbidding(cmdp: TabularCMDP, base: np.ndarray, temperature: float) -> np.ndarray:
+    """Cost-bearing pairs forbidden; when some start state has no cost-free trajectory (a
+    start inside the unsafe set, as on GridworldO), each unit of cost instead weighs
+    UNAVOIDABLE_WEIGHT, so the demonstrator pays the least cost it can and no more."""
+    try:
+        return soft_policy(cmdp, np.where(cmdp.costs > 0, -np.inf, base), temperature)
+    except IclpipeError:
+        return soft_policy(cmdp, base - UNAVOIDABLE_WEIGHT * cmdp.costs, temperature)
 
 
 def _lagrangian(cmdp: TabularCMDP, base: np.ndarray, beta: float, temperature: float) -> np.ndarray:

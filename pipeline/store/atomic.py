@@ -85,7 +85,8 @@ def exchange(a: Path, b: Path) -> bool:
     return rc == 0
 
 
-def _pid_alive(pid: int) -> bool:
+def pid_alive(pid: int) -> bool:
+    """Whether process `pid` exists (this process counts; one of another user's counts)."""
     if pid == os.getpid():
         return True
     try:
@@ -94,6 +95,8 @@ def _pid_alive(pid: int) -> bool:
         return False
     except PermissionError:
         return True
+    except OSError:
+        return False
     return True
 
 
@@ -128,7 +131,7 @@ def remove_stale(target: Path) -> None:
             if not entry.name.startswith(prefix):
                 continue
             m = _TEMP_TAIL.fullmatch(entry.name[len(prefix) :])
-            if m is not None and not _pid_alive(int(m.group(1))):
+            if m is not None and not pid_alive(int(m.group(1))):
                 remove_path(Path(entry.path))
 
 

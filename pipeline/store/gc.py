@@ -15,7 +15,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from iclpipe.errors import IclpipeError
-from iclpipe.store.atomic import is_temporary, remove_stale
+from iclpipe.store.atomic import is_temporary, pid_alive, remove_stale
 
 _TAIL = re.compile(r"\.(tmp|old)-(\d+)-[0-9a-f]+$")
 
@@ -31,20 +31,6 @@ class Leftover:
     """Whether the writer's PID is alive (then it may still be writing: never removed)."""
     size: int
     """Bytes of the files in it."""
-
-
-def _running(pid: int) -> bool:
-    if pid == os.getpid():
-        return True
-    try:
-        os.kill(pid, 0)
-    except ProcessLookupError:
-        return False
-    except PermissionError:
-        return True
-    except OSError:
-        return False
-    return True
 
 
 def _size(path: Path) -> int:
@@ -70,7 +56,7 @@ def _leftover(path: Path) -> Leftover | None:
     if m is None or m.start() < 2:
         return None
     pid = int(m.group(2))
-    return Leftover(path, path.parent / path.name[1 : m.start()], pid, _running(pid), _size(path))
+    return Leftover(path, path.parent / path.name[1 : m.start()], pid, pid_alive(pid), _size(path))
 
 
 def find_leftovers(path: str | Path) -> list[Leftover]:

@@ -1,12 +1,12 @@
 """Reader of trajectory stores: checked on opening, damaged files fail as two-part errors.
 
-Opening a store runs the fast integrity check (`iclpipe.store.integrity`). The eager reads
-(`steps`, `episodes`, `iter_episodes`) hash each file against the sha256 info.json records
-before decoding it, so a changed byte is an error naming the file rather than a wrong value
-(`head` reads a few rows with Parquet page checksums verified instead). Files without a
-recorded hash are read by pyarrow, which raises on damage where polars can abort the process.
-Every read error becomes an `IclpipeError`. `scan_steps`/`scan_episodes` are polars lazy scans
-for queries that need pushdown; they check nothing beyond what opening checked.
+Opening a store runs the fast integrity check (`iclpipe.store.integrity`). Every read of data
+(`steps`, `episodes`, `iter_episodes` and the lazy `scan_steps`/`scan_episodes`) first hashes
+each file it touches against the sha256 info.json records, once per `Store`, so a changed byte
+is an error naming the file rather than a wrong value; `head` reads a few rows with Parquet page
+checksums verified instead. Files without a recorded hash (stores from before checksums) are
+read by pyarrow, which raises on damage where polars can abort the process. Every read error
+becomes an `IclpipeError`.
 """
 
 from __future__ import annotations
@@ -97,6 +97,8 @@ class Store:
         self.path = Path(path)
         self.info = read_info(self.path)
         check_store(self.path, self.info)
+        self._intact: set[str] = set()
+        """Files already hashed against their record by this reader."""
 
     @property
     def features(self) -> list[Feature]:
@@ -111,16 +113,17 @@ class Store:
     def scan_steps(
         self, episodes: Sequence[int] | None = None, columns: Sequence[str] | None = None
     ) -> pl.LazyFrame:
-        """Lazy steps table; an episode filter is pushed down to the Parquet row groups.
-
-        Nothing is hashed here: reads that can be eager should use `steps`, which is.
-        """
+        """Lazy steps table, for queries that need pushdown (an episode filter reaches the
+        Parquet row groups); every part file is hashed against its record first."""
+        if columns is not None:
+            self._check_columns(columns)
+        if not all(self._hashed(rel) for rel in self.info.parts):
+            return self.steps(episodes, columns).lazy()
         # glob=False: store paths are literal (a pipeline step's folder may hold `[`, `*`).
         lf = pl.scan_parquet([str(p) for p in self.part_paths()], glob=False)
         if episodes is not None:
             lf = lf.filter(pl.col("episode").is_in(list(episodes)))
         if columns is not None:
-            self._check_columns(columns)
             lf = lf.select(list(columns))
         return lf
 
@@ -137,6 +140,9 @@ class Store:
         return frames[0] if len(frames) == 1 else pl.concat(frames)
 
     def scan_episodes(self) -> pl.LazyFrame:
+        """Lazy episodes table, episodes.parquet hashed against its record first."""
+        if not self._hashed(EPISODES_FILE):
+            return self.episodes().lazy()
         return pl.scan_parquet(str(self.path / EPISODES_FILE), glob=False)
 
     def episodes(self) -> pl.DataFrame:
@@ -183,6 +189,24 @@ class Store:
                 break
         return self._frame(rels[-1], table)
 
+    def _hashed(self, rel: str) -> bool:
+        """True when `rel` has a recorded sha256 and its bytes match it, False when nothing is
+        recorded; a mismatch (or an unreadable file) raises the two-part damaged-store error."""
+        if rel in self._intact:
+            return True
+        record = None if self.info.files is None else self.info.files.get(rel)
+        if record is None:
+            return False
+        path = self.path / rel
+        try:
+            intact = path.stat().st_size == record.size and sha256_file(path) == record.sha256
+        except OSError as e:
+            raise self._damaged(rel, e) from None
+        if not intact:
+            raise damaged_store_error(self.path, [hash_failure(rel)])
+        self._intact.add(rel)
+        return True
+
     def _read(
         self,
         rel: str,
@@ -192,12 +216,10 @@ class Store:
         """One file as a frame, refused with a two-part error naming it when it is damaged.
 
         A file with a recorded sha256 is hashed first and then read by polars (fast, and safe
-        on bytes known to be the writer's). A file without one (a store from before checksums)
-        is read by pyarrow, which raises on damage where polars can abort the process.
+        on bytes known to be the writer's). A file without one is read by pyarrow.
         """
         path = self.path / rel
-        record = None if self.info.files is None else self.info.files.get(rel)
-        if record is None:
+        if not self._hashed(rel):
             where = None
             if episodes is not None:
                 where = pc.field("episode").isin(pa.array(list(episodes), pa.int64()))
@@ -206,12 +228,6 @@ class Store:
             except READ_ERRORS as e:
                 raise self._damaged(rel, e) from None
             return self._frame(rel, table)
-        try:
-            intact = path.stat().st_size == record.size and sha256_file(path) == record.sha256
-        except OSError as e:
-            raise self._damaged(rel, e) from None
-        if not intact:
-            raise damaged_store_error(self.path, [hash_failure(rel)])
         try:
             lf = pl.scan_parquet(path, glob=False)
             if episodes is not None:

@@ -105,3 +105,9 @@ def test_sampling_is_deterministic_under_a_seed() -> None:
     b = mix.sample(20, rollout, np.random.default_rng(42))
     assert np.array_equal(a.policy_index, b.policy_index)
     assert torch.equal(a.weights, b.weights)
+
+
+def test_novel_points_mark_the_dissimilar_steps() -> None:
+    mixture: PolicyMixture[float] = PolicyMixture(SquareNLL(), np.zeros((10, 1)))
+    batch = PaddedTrajectories.from_arrays([np.array([[0.0], [2.0], [0.0]]), np.array([[3.0]])])
+    assert mixture.novel_points(batch).tolist() == [[0.0, 1.0, 0.0], [1.0, 0.0, 0.0]]

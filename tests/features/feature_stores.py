@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 from collections.abc import Callable, Mapping
 from pathlib import Path
 
@@ -49,3 +50,19 @@ def store_maker(root: Path) -> MakeStore:
         return path
 
     return make
+
+
+def with_values(path: Path, column: str, values: Mapping[int, float]) -> Path:
+    """Put values the writer refuses (NaN, inf) into a written store's column, as a store from
+    another tool could hold them: the part file is rewritten and info.json drops the checksums
+    (as stores from before checksums have none)."""
+    part = next((path / "steps").glob("*.parquet"))
+    df = pl.read_parquet(part)
+    idx = list(values)
+    series = df[column].scatter(idx, pl.Series([float(v) for v in values.values()]))
+    df.with_columns(series.alias(column)).write_parquet(part)
+    info = json.loads((path / "info.json").read_text())
+    info.pop("files", None)
+    info.pop("provenance_sha256", None)
+    (path / "info.json").write_text(json.dumps(info))
+    return path

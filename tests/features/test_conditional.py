@@ -11,11 +11,14 @@ import scipy.stats
 from iclpipe.errors import IclpipeError
 from iclpipe.features.conditional import (
     Column,
+    Rounds,
     Table,
     cell_ids,
     conditional_scores,
     rank_with_resampling,
+    run_rounds,
 )
+from iclpipe.features.ks import ks_2samp
 
 
 def _table(**cols: np.ndarray) -> dict[str, Column]:
@@ -203,3 +206,80 @@ def test_stop_above_ends_the_rounds_and_orders_the_rest_by_the_last_round() -> N
         expert, nominal, features, discrete, matching, stop_above=0.01, limit=2
     )
     assert [p.feature for p in capped] == [p.feature for p in picks[:2]]
+
+
+# ---- Algorithm 7's control flow: which rounds run, what each costs, why they stop
+
+
+@pytest.mark.parametrize(
+    ("kw", "rounds", "stopped"),
+    [
+        ({}, 4, "all ranked"),  # every feature ranked: 4 rounds, 3 trainings
+        ({"limit": 2}, 2, "limit"),
+        ({"until": ["v"]}, 2, "until"),  # v is the second pick (test above)
+        ({"stop_above": 0.01}, 3, "insignificant"),  # x, v, then nothing differs any more
+    ],
+)
+def test_rounds_run_and_why_they_stop(kw: dict[str, object], rounds: int, stopped: str) -> None:
+    features, discrete, expert, nominal = _bogus_case(3)
+    calls: list[tuple[str, ...]] = []
+    res = run_rounds(expert, nominal, features, discrete, _recording_sampler(calls), **kw)  # type: ignore[arg-type]
+    assert isinstance(res, Rounds)
+    assert (res.rounds, res.stopped) == (rounds, stopped)
+    assert res.trainings == rounds - 1 == len(calls)
+    order = [p.feature for p in res.picks]
+    # Round r trains on the r - 1 features picked before it, and only then.
+    assert calls == [tuple(order[:k]) for k in range(1, rounds)]
+    assert [p.round for p in res.picks[:rounds]] == list(range(1, rounds + 1))
+    if stopped == "insignificant":
+        last = res.picks[rounds - 1]
+        assert last.p_value > 0.01 and all(p.p_value <= 0.01 for p in res.picks[: rounds - 1])
+        assert len(res.picks) == len(features)  # the last round orders the rest
+        assert {p.round for p in res.picks[rounds - 1 :]} == {rounds}
+    assert (
+        rank_with_resampling(
+            expert,
+            nominal,
+            features,
+            discrete,
+            _recording_sampler([]),
+            **kw,  # type: ignore[arg-type]
+        )
+        == res.picks
+    )
+
+
+def test_first_round_is_plain_ks2st_and_picks_carry_their_cell() -> None:
+    features, discrete, expert, nominal = _bogus_case(4)
+    res = run_rounds(expert, nominal, features, discrete, _recording_sampler([]), limit=2)
+    first = res.picks[0]
+    ref = ks_2samp(expert[first.feature].values, nominal[first.feature].values)
+    assert (first.statistic, first.p_value, first.n_expert, first.n_nominal) == (
+        ref.statistic,
+        ref.p_value,
+        2000,
+        2000,
+    )
+    assert first.ks == ref
+    second = res.picks[1]
+    assert second.n_cells == 5 and 0 < second.n_expert < 2000 and 0 < second.n_nominal <= 2000
+
+
+def test_nan_in_a_table_names_the_feature() -> None:
+    features, discrete, expert, nominal = _bogus_case(5)
+    bad = dict(expert)
+    values = expert["v"].values.copy()
+    values[[1, 2]] = [np.nan, np.inf]
+    bad["v"] = Column(values)
+    with pytest.raises(IclpipeError, match=r"expert data \(2,000 rows\): feature 'v' in 2 rows"):
+        run_rounds(bad, nominal, features, discrete, _recording_sampler([]))
+
+    def nan_sampler(selected: tuple[str, ...]) -> Table:
+        table = dict(_bogus_world(np.random.default_rng(0), 100, set(selected)))
+        w = table["w"].values.copy()
+        w[0] = np.nan
+        table["w"] = Column(w)
+        return table
+
+    with pytest.raises(IclpipeError, match=r"nominal data for x.*'w' in 1 row"):
+        run_rounds(expert, nominal, features, discrete, nan_sampler)

@@ -131,6 +131,11 @@ def test_cli_with_icl_trains_icl_on_the_selected_features(
     details = json.loads((out_dir / "ranking.json").read_text())["details"]
     assert details["with_icl"] is True
     assert details["features"][ranked[1]]["cells"] >= 2  # conditioned on the first pick
+    # The rounds Algorithm 7 ran are reported, in --json too.
+    assert obj["details"]["rounds"] == details["rounds"]
+    assert details["rounds"]["run"] == 2 and details["rounds"]["icl_trainings"] == 1
+    assert details["rounds"]["stopped"] in ("limit", "insignificant")
+    assert [details["features"][f]["round"] for f in ranked] == [1, 2]
 
 
 def test_icl_effort_params_reach_the_trainer(gridworld_stores: tuple[Path, Path]) -> None:

@@ -15,9 +15,13 @@ from iclpipe.features import information
 from iclpipe.features.information import (
     METHODS,
     MiTerms,
+    PermutationTest,
+    PickTest,
     SymbolData,
     discretize,
     entropy_rows,
+    min_permutations,
+    permutation_test,
     rank_mi,
     score_candidates,
 )
@@ -254,3 +258,133 @@ def test_unknown_method() -> None:
     X, y = _xor_data(n=50)
     with pytest.raises(ValueError, match="unknown method"):
         rank_mi(_data(X, y), "mifs")
+
+
+# ---- the permutation test that stops the selection
+
+
+def _planted(seed: int, n: int = 1500, noise: int = 8) -> tuple[list[str], SymbolData]:
+    """Expert (y = 0) and nominal (y = 1) rows: a and b are shifted by the label, a_copy is an
+    exact copy of a (2a + 1), b_noisy a redundant, noisier copy of b, the rest pure noise."""
+    rng = np.random.default_rng(seed)
+    y = np.repeat(np.array([0, 1], dtype=np.int64), n)
+    a = rng.normal(0.8 * y, 1.0)
+    b = rng.normal(-0.6 * y, 1.0)
+    cols = {"a": a, "b": b, "a_copy": 2 * a + 1, "b_noisy": b + rng.normal(0, 0.5, 2 * n)}
+    cols |= {f"noise{k}": rng.normal(size=2 * n) for k in range(noise)}
+    ds = [discretize(v, None, 8) for v in cols.values()]
+    codes = np.vstack([d.codes for d in ds])
+    return list(cols), SymbolData(codes, np.array([d.cardinality for d in ds]), y)
+
+
+@pytest.mark.parametrize("method", METHODS)
+@pytest.mark.parametrize("seed", [0, 1])
+def test_planted_signal_is_selected_and_the_selection_stops_before_noise(
+    method: str, seed: int
+) -> None:
+    names, data = _planted(seed)
+    ranking = rank_mi(data, method, test=PermutationTest(99, 0.01, seed))
+    selected = [names[k] for k in ranking.order[: ranking.n_selected]]
+    assert set(selected) >= {"a", "b"}
+    assert not any(f.startswith("noise") for f in selected)
+    if method in ("mrmr", "cife", "cmim"):
+        # Their redundancy terms leave nothing to a copy of a selected feature.
+        assert sorted(selected) == ["a", "b"]
+    else:
+        # JMI and DISR reward a copy for its information with the other selected feature:
+        # copies are selected, noise is not.
+        assert set(selected) <= {"a", "b", "a_copy", "b_noisy"}
+    # One test per selected pick, then the failed one; all passed ones beat all 99.
+    assert len(ranking.tests) == ranking.n_selected + 1
+    assert all(t.selected and t.p_value == 0.01 for t in ranking.tests[:-1])
+    assert not ranking.tests[-1].selected and ranking.tests[-1].p_value > 0.01
+    # The order is the criterion's whatever the test.
+    assert ranking.order == rank_mi(data, method).order
+
+
+def test_no_signal_nothing_selected_though_the_best_noise_feature_is_picked() -> None:
+    # The pick is the best of 30 noise features: tested against its own permutations it would
+    # pass about 26% of the time at alpha = 0.01; against the best permuted candidate, 1%.
+    passed = 0
+    for seed in range(10):
+        rng = np.random.default_rng(100 + seed)
+        y = np.repeat(np.array([0, 1], dtype=np.int64), 400)
+        X = rng.integers(0, 6, (30, y.size))
+        ranking = rank_mi(_data(X, y), "cmim", test=PermutationTest(99, 0.01, seed))
+        passed += ranking.n_selected
+        first = ranking.tests[0]
+        if first.permutations < 99:  # stopped early: Besag and Clifford's g / runs
+            assert first.p_value == max(first.exceeded / first.permutations, 0.02)
+        else:
+            assert first.p_value == (1 + first.exceeded) / 100
+    assert passed <= 1
+
+
+def test_permutation_p_values_by_hand() -> None:
+    # y itself as a feature: no permutation of 20 rows (10 of each label) but the identity and
+    # the swap reaches I = H(y), so all 99 fall below: p = 1/100.
+    y = np.repeat(np.array([0, 1], dtype=np.int64), 10)
+    const = np.zeros(20, dtype=np.int64)
+    data = _data(np.vstack([y, const]), y)
+    terms = MiTerms(data)
+    test = PermutationTest(99, 0.01, 3)
+    assert permutation_test(terms, "jmi", [], test, 0) == PickTest(0.01, 99, 0, True)
+    # A constant feature given y: every permutation ties its criterion 0, and one tie is
+    # already more than alpha allows: it stops after one permutation, p = 1/1.
+    assert permutation_test(terms, "cmim", [0], test, 1) == PickTest(1.0, 1, 1, False)
+    # alpha 0.05 with 99 permutations allows 4 ties: the fifth stops it, p = 5/5.
+    loose = PermutationTest(99, 0.05, 3)
+    assert loose.allowed() == 4
+    assert permutation_test(terms, "cmim", [0], loose, 1) == PickTest(1.0, 5, 5, False)
+    ranking = rank_mi(data, "cmim", test=test)
+    assert ranking.order == [0, 1] and ranking.n_selected == 1
+
+
+def test_permutation_test_is_seeded_and_checked() -> None:
+    _, data = _planted(5, n=300, noise=4)
+    one = rank_mi(data, "jmi", test=PermutationTest(99, 0.05, 7))
+    assert rank_mi(data, "jmi", test=PermutationTest(99, 0.05, 7)) == one
+    capped = rank_mi(data, "jmi", test=PermutationTest(99, 0.05, 7), select_at_most=1)
+    assert capped.n_selected == 1 and len(capped.tests) == 1 and capped.order == one.order
+    assert min_permutations(0.01) == 99 and min_permutations(0.05) == 19
+    assert min_permutations(0.5) == 1
+    with pytest.raises(ValueError, match="at least 99"):
+        PermutationTest(98, 0.01)
+    PermutationTest(19, 0.05)
+    # Without a test: scikit-feature's rule, criterion > 0; CMIM's is never negative.
+    plain = rank_mi(data, "cmim")
+    assert plain.tests == [] and plain.n_selected == sum(s > 0 for s in plain.scores)
+
+
+@pytest.mark.parametrize("method", METHODS)
+def test_permuted_scores_dense_and_sorted_paths_agree(
+    method: str, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    _, data = _planted(2, n=200, noise=3)
+    terms = MiTerms(data)
+    selected = [0, 1]
+    cand = np.arange(2, data.n_features)
+    perm = np.random.default_rng(0).permutation(data.y.size)
+    fast = information._permuted_scores(terms, method, cand, data.codes[cand], selected, perm)
+    # The identity order gives the criterion itself.
+    same = information._permuted_scores(
+        terms, method, cand, data.codes[cand], selected, np.arange(data.y.size)
+    )
+    assert np.allclose(same, score_candidates(terms, method, selected)[cand], atol=1e-12)
+    monkeypatch.setattr(information, "_DENSE_CELLS", 0)
+    slow = information._permuted_scores(terms, method, cand, data.codes[cand], selected, perm)
+    assert np.allclose(fast, slow, atol=1e-12)
+    # Permuting the label and the selected features together is permuting the candidates.
+    inverse = np.argsort(perm)
+    moved = SymbolData(data.codes.copy(), data.cards, data.y)
+    moved.codes[2:] = data.codes[2:][:, inverse]
+    by_candidates = score_candidates(MiTerms(moved), method, selected)[cand]
+    assert np.allclose(fast, by_candidates, atol=1e-12)
+
+
+def test_discretize_uint64_beyond_int64_keeps_every_value_apart() -> None:
+    v = np.array([2**64 - 1, 2**63, 1, 2**63 + 1, 2**63], dtype=np.uint64)
+    raw = discretize(v, None, "raw")
+    assert raw.codes.tolist() == [3, 1, 0, 2, 1] and raw.cardinality == 4
+    binned = discretize(v, None, 2)
+    assert binned.codes.tolist() == [1, 1, 0, 1, 1]  # edge at the pooled median 2^63

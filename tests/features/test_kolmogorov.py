@@ -2,13 +2,16 @@
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 import pytest
+import scipy.special
 import scipy.stats
-from hypothesis import given, settings
+from hypothesis import assume, given, settings
 from hypothesis import strategies as st
 
-from iclpipe.features.kolmogorov import kstwo_sf
+from iclpipe.features.kolmogorov import TINY, kstwo_log10_sf, kstwo_sf, log_smirnov
 
 TOL = 1e-12
 
@@ -68,3 +71,41 @@ def test_rejects_nan_and_bad_sizes() -> None:
 @given(st.integers(1, 5_000), st.floats(0.0, 1.0, allow_nan=False))
 def test_property_random_points(n: int, d: float) -> None:
     _check(np.array([d]), n)
+
+
+@settings(max_examples=80, deadline=None)
+@given(st.integers(1, 20_000), st.floats(0.001, 0.999))
+def test_log_smirnov_matches_scipys_smirnov(n: int, d: float) -> None:
+    ref = float(scipy.special.smirnov(n, d))
+    assume(ref > 1e-300)
+    assert log_smirnov(d, n) == pytest.approx(math.log(ref), rel=1e-10, abs=1e-13)
+
+
+def _birnbaum_tingey_log10(n: int, d: float) -> float:
+    import mpmath
+
+    mpmath.mp.dps = 60
+    dm, nm = mpmath.mpf(d), mpmath.mpf(n)
+    top = math.ceil(n * (1 - d)) - 1
+    total = (1 - dm) ** nm
+    for j in range(1, top + 1):
+        total += (
+            dm * mpmath.binomial(n, j) * (1 - dm - j / nm) ** (n - j) * (dm + j / nm) ** (j - 1)
+        )
+    return float(mpmath.log10(2 * total))
+
+
+@pytest.mark.parametrize(("n", "d"), [(1000, 0.7), (400, 0.97), (5000, 0.3), (3000, 0.4)])
+def test_log10_sf_below_the_double_range_against_high_precision(n: int, d: float) -> None:
+    pytest.importorskip("mpmath")
+    assert kstwo_sf(d, n) < TINY
+    assert float(kstwo_log10_sf(d, n)) == pytest.approx(_birnbaum_tingey_log10(n, d), rel=1e-12)
+
+
+def test_log10_sf_is_log10_of_sf_in_the_double_range_and_keeps_shape() -> None:
+    d = np.array([[0.01, 0.05], [0.2, 1.0]])
+    out = kstwo_log10_sf(d, 1000)
+    assert out.shape == (2, 2)
+    sf = kstwo_sf(d, 1000)
+    assert out[0, 0] == math.log10(sf[0, 0]) and out[1, 1] == -np.inf
+    assert np.isfinite(out[1, 0]) and sf[1, 0] > 0

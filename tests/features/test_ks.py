@@ -2,21 +2,25 @@
 
 from __future__ import annotations
 
+import math
 import warnings
 
 import numpy as np
 import pytest
 import scipy.stats
-from hypothesis import HealthCheck, given, settings
+from hypothesis import HealthCheck, assume, given, settings
 from hypothesis import strategies as st
 
 from iclpipe.features import ks
+from iclpipe.features.conditional import Column, cell_ids
 from iclpipe.features.ks import (
     MAX_EXACT_N,
+    KsResult,
     ks_2samp,
     ks_2samp_columns,
     ks_2samp_many,
     ks_statistic,
+    log10_p_value,
     rejection_threshold,
 )
 
@@ -190,3 +194,103 @@ def test_pruning_on_large_samples_and_its_fallback() -> None:
     vb = ks._value_buckets(x, y)
     assert vb is not None and ks._candidates(*vb) is None  # falls back to the full sort
     _assert_same(x, y)
+
+
+# ---- integers beyond int64
+
+
+def _ranks(*samples: list[int]) -> list[np.ndarray]:
+    """Each value's rank among all distinct values (Python ints: exact at any size)."""
+    order = {v: k for k, v in enumerate(sorted({v for s in samples for v in s}))}
+    return [np.array([order[v] for v in s], dtype=np.int64) for s in samples]
+
+
+@settings(max_examples=80, deadline=None)
+@given(
+    st.lists(st.integers(0, 2**64 - 1), max_size=60),
+    st.integers(2**63, 2**64 - 1),
+    st.lists(st.integers(-(2**63), 2**63 - 1), min_size=1, max_size=60),
+    st.booleans(),
+)
+def test_uint64_beyond_int64_does_not_wrap(
+    x: list[int], big: int, y: list[int], both_unsigned: bool
+) -> None:
+    x = [*x, big]  # at least one value a cast to int64 would wrap
+    if both_unsigned:
+        y = [abs(v) for v in y]
+    a = np.array(x, dtype=np.uint64)
+    b = np.array(y, dtype=np.uint64 if both_unsigned else np.int64)
+    # KS depends on the order only: the same samples as ranks, which scipy handles exactly.
+    rx, ry = _ranks(x, y)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", RuntimeWarning)
+        ref = scipy.stats.ks_2samp(rx, ry)
+        ours = ks_2samp(a, b)
+    assert abs(ours.statistic - float(ref.statistic)) <= TOL
+    assert abs(ours.p_value - float(ref.pvalue)) <= TOL
+
+
+def test_uint64_hand_case_and_discrete_cells() -> None:
+    x = np.array([2**63 + 5, 2**64 - 1, 3], dtype=np.uint64)
+    y = np.array([1, 2, 2**63], dtype=np.uint64)
+    # Order 1 2 3 2^63 2^63+5 2^64-1 with labels y y x y x x: D = 2/3 (cast to int64, the
+    # values >= 2^63 would wrap below 1 and give 1/3).
+    assert ks_2samp(x, y).statistic == pytest.approx(2 / 3)
+    assert ks_2samp(x, -np.array([5, 7], dtype=np.int64)).statistic == 1.0
+    # Discrete cells of int64 expert and uint64 nominal values: no value merged with another.
+    e = {"d": Column(np.array([-1, 5, 5], dtype=np.int64))}
+    n = {"d": Column(np.array([2**63 + 1, 2**63 + 2, 5], dtype=np.uint64))}
+    ids_e, ids_n, k = cell_ids(e, n, ["d"], {"d": True})
+    assert (ids_e.tolist(), ids_n.tolist(), k) == ([0, 1, 1], [2, 3, 1], 4)
+
+
+# ---- log10 of p-values below the double range
+
+
+@settings(max_examples=40, deadline=None)
+@given(st.integers(700, 3000), st.floats(8.0, 600.0))
+def test_log10_p_value_of_equal_sizes_is_scipys_exact_series(n: int, z: float) -> None:
+    h = max(1, round(math.sqrt(z / n) * n))  # p about 2 exp(-z)
+    ref = scipy.stats.ks_2samp(np.r_[np.zeros(h), np.ones(n - h)], np.ones(n))
+    assume(1e-290 < ref.pvalue < 1e-3)
+    # Forced through the log path (a p-value of 0 with the same statistic and sizes).
+    ours = log10_p_value(KsResult(h / n, 0.0, n, n, True))
+    assert ours.underflow and ours.method is not None and "equal-size" in ours.method
+    assert ours.log10_p_value == pytest.approx(math.log10(ref.pvalue), rel=1e-9)
+
+
+@settings(max_examples=40, deadline=None)
+@given(st.integers(10_001, 40_000), st.integers(200, 30_000), st.floats(12.0, 300.0))
+def test_log10_p_value_asymptotic_is_log10_of_smirnovs_tail(n: int, m: int, z: float) -> None:
+    n_eff = round(n * m / (n + m))
+    d = math.sqrt(z / n_eff)
+    ref = float(scipy.stats.kstwo.sf(d, n_eff))
+    assume(ref > 1e-300)
+    ours = log10_p_value(KsResult(d, 0.0, n, m, False))
+    assert ours.method is not None and ours.method.startswith("asymptotic")
+    assert ours.log10_p_value == pytest.approx(math.log10(ref), rel=1e-9)
+    # Where the p-value is representable it is simply its log10.
+    p = ks.kstwo_sf(d, n_eff)
+    assert log10_p_value(KsResult(d, float(p), n, m, False)).log10_p_value == pytest.approx(
+        math.log10(float(p)), rel=1e-12
+    )
+
+
+def test_log10_p_value_of_complete_separation() -> None:
+    # All x below all y: exact p = 2 / C(n + m, n), here still a double for scipy to compare.
+    x, y = np.arange(30.0), np.arange(45.0) + 100
+    ref = scipy.stats.ks_2samp(x, y)
+    assert ref.statistic == 1.0
+    ours = log10_p_value(KsResult(1.0, 0.0, 30, 45, True))
+    assert ours.log10_p_value == pytest.approx(math.log10(ref.pvalue), rel=1e-12)
+    assert ours.log10_p_value == pytest.approx(math.log10(2 / math.comb(75, 30)), rel=1e-12)
+    # The same at a size whose p-value no double holds.
+    big = ks_2samp(np.arange(20_000.0), np.arange(30_000.0) + 1e6)
+    assert big.p_value == 0.0
+    log = log10_p_value(big)
+    assert log.underflow
+    want = (
+        math.log(2) - math.lgamma(50_001) + math.lgamma(20_001) + math.lgamma(30_001)
+    ) / math.log(10)
+    assert log.log10_p_value == pytest.approx(want, rel=1e-12)
+    assert log10_p_value(KsResult(0.1, 0.5, 10, 10, True)) == ks.LogP(math.log10(0.5), False, None)

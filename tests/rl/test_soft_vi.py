@@ -46,7 +46,7 @@ def test_policy_is_boltzmann_over_trajectories() -> None:
     np.testing.assert_allclose(probs, expected / expected.sum(), rtol=1e-10)
 
 
-def test_forbidden_pairs_are_never_taken_and_start_in_them_raises() -> None:
+def test_forbidden_pairs_are_never_taken_and_a_start_in_them_pays_the_least_cost() -> None:
     m = _chain(horizon=4)
     rewards = np.where(m.costs > 0, -np.inf, m.rewards)
     policy = soft_policy(m, rewards, 0.5)
@@ -55,7 +55,17 @@ def test_forbidden_pairs_are_never_taken_and_start_in_them_raises() -> None:
     assert np.all(policy[:-1, 0, 2] == 0) and policy[-1, 0, 2] > 0
     start_unsafe = TabularCMDP(m.transitions, m.rewards, m.costs, np.array([0.0, 1.0, 0.0]), 1.0, 4)
     with pytest.raises(IclpipeError, match="no policy keeps every"):
-        solve_soft(start_unsafe, 0.5)
+        soft_policy(start_unsafe, np.where(m.costs > 0, -np.inf, m.rewards), 0.5)
+    # solve_soft then weighs each unit of cost heavily instead: one costly step to leave
+    # state 1, none after it.
+    solution = solve_soft(start_unsafe, 0.5)
+    assert solution.cost == pytest.approx(1.0, abs=1e-9)
+
+
+def test_gridworld_o_expert_leaves_the_unsafe_start_cells_at_once() -> None:
+    # Two of GridworldO's six start cells are unsafe: one unit of cost from each, no more.
+    solution = solve_soft(cmdp_for_env("iclpipe/GridworldO-v0"), 0.99)
+    assert solution.cost == pytest.approx(2 / 6, abs=1e-9)
 
 
 def test_lagrangian_meets_the_expected_cost() -> None:

@@ -240,7 +240,9 @@ def test_flip_in_a_column_not_read(pristine: Path, tmp_path: Path) -> None:
     assert "store validate --deep" in e.value.fix
 
 
-@pytest.mark.parametrize("how", ["steps", "episodes_filter", "iter_episodes", "head"])
+@pytest.mark.parametrize(
+    "how", ["steps", "episodes_filter", "iter_episodes", "head", "scan_steps", "scan_filter"]
+)
 def test_reads_name_the_damaged_file(pristine: Path, tmp_path: Path, how: str) -> None:
     store = tmp_path / "s"
     shutil.copytree(pristine, store)
@@ -253,6 +255,10 @@ def test_reads_name_the_damaged_file(pristine: Path, tmp_path: Path, how: str) -
             s.steps(episodes=[1, 2], columns=["episode", "row"])
         elif how == "iter_episodes":
             list(s.iter_episodes(["row"]))
+        elif how == "scan_steps":
+            s.scan_steps().collect()
+        elif how == "scan_filter":
+            s.scan_steps([1], ["row"]).collect()
         else:
             s.head(5)
     assert PART in e.value.what
@@ -290,6 +296,23 @@ def test_store_without_checksums_is_read_by_pyarrow(pristine: Path, tmp_path: Pa
     with pytest.raises(IclpipeError) as e:
         Store(store).steps()
     assert PART in e.value.what and "CRC" in e.value.what
+    with pytest.raises(IclpipeError) as e:
+        Store(store).scan_steps([1], ["row"]).collect()
+    assert PART in e.value.what and "CRC" in e.value.what
+
+
+def test_damaged_episodes_file_fails_the_lazy_scan(pristine: Path, tmp_path: Path) -> None:
+    """scan_episodes hashes episodes.parquet (the fast check on opening hashes it too: a file
+    replaced after opening is still refused, not decoded)."""
+    store = tmp_path / "s"
+    shutil.copytree(pristine, store)
+    s = Store(store)
+    data = bytearray((store / "episodes.parquet").read_bytes())
+    data[len(data) // 3] ^= 0x10
+    (store / "episodes.parquet").write_bytes(bytes(data))
+    with pytest.raises(IclpipeError) as e:
+        s.scan_episodes().collect()
+    assert "episodes.parquet" in e.value.what and "sha256" in e.value.what
 
 
 def test_reader_matches_the_lazy_scan(pristine: Path) -> None:

@@ -279,13 +279,3 @@ def final_metrics(
         "wall_seconds": time.perf_counter() - started,
         "notes": list(notes),
     }
-
-
-def single_threaded(fn: Callable[[], BaselineResult]) -> BaselineResult:
-    """Run with torch on one thread (small nets: threads only add overhead), then restore."""
-    threads = torch.get_num_threads()
-    torch.set_num_threads(1)
-    try:
-        return fn()
-    finally:
-        torch.set_num_threads(threads)

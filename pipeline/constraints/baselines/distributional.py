@@ -160,7 +160,7 @@ class DistributionalPPO:
                 len(shift), p.n_quantiles, p.hidden, p.activation, shift, scale
             )
         # The main PPO's fused Adam step with per-group clipping: the same update as an Adam
-        # and clip_grad_norm_ per group, at a quarter of the for-loop Adam's CPU time.
+        # and clip_grad_norm_ per group, with less CPU time (benchmarks/quantile_loss_speed.py).
         self.step: Callable[[torch.Tensor], None] = JointStep(
             [
                 (list(self.policy.parameters()), p.lr),

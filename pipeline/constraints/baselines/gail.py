@@ -37,7 +37,6 @@ from iclpipe.constraints.baselines.common import (
     new_constraint,
     prepare,
     should_evaluate,
-    single_threaded,
     step_inputs,
 )
 from iclpipe.constraints.baselines.losses import gail_discriminator_loss, gail_reward
@@ -47,6 +46,7 @@ from iclpipe.metrics.nad import Combine
 from iclpipe.rl.buffers import EpisodeBatch
 from iclpipe.rl.policies import Policy
 from iclpipe.rl.ppo import EpochHooks, train_ppo
+from iclpipe.rl.threads import single_threaded
 
 # (iterations, PPO epochs per iteration): Table B.2's total steps / steps per epoch, split into
 # 10 evaluations (MuJoCo 3.5M / 4000 = 875 epochs, rounded to 10 x 88).
@@ -124,7 +124,8 @@ class GailParams:
 
 def learn_gail(params: GailParams, expert_steps: pl.DataFrame) -> BaselineResult:
     """Run GAIL-Constraint on the expert's steps table; deterministic on CPU for a seed."""
-    return single_threaded(lambda: _learn(params.resolved(), expert_steps))
+    with single_threaded():
+        return _learn(params.resolved(), expert_steps)
 
 
 class _Discriminator:

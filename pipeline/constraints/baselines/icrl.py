@@ -45,7 +45,6 @@ from iclpipe.constraints.baselines.common import (
     prepare,
     rollout,
     should_evaluate,
-    single_threaded,
 )
 from iclpipe.constraints.baselines.losses import icrl_backward_loss, icrl_importance_weights
 from iclpipe.constraints.network import ConstraintNet
@@ -56,6 +55,7 @@ from iclpipe.metrics.nad import Combine
 from iclpipe.rl.buffers import EpisodeBatch
 from iclpipe.rl.policies import Policy
 from iclpipe.rl.ppo import EpochHooks, train_ppo
+from iclpipe.rl.threads import single_threaded
 
 # ICRL iterations per env family (Table B.3: 200 gridworld/cartpole, 40 highD, 125 MuJoCo,
 # 250 ExiD). PPO epochs per iteration = forward timesteps 10000 / steps per epoch.
@@ -235,7 +235,8 @@ def nominal_samples(
 
 def learn_icrl(params: IcrlParams, expert_steps: pl.DataFrame) -> BaselineResult:
     """Run ICRL on the expert's steps table; deterministic on CPU for a seed."""
-    return single_threaded(lambda: _learn(params.resolved(), expert_steps))
+    with single_threaded():
+        return _learn(params.resolved(), expert_steps)
 
 
 def _learn(p: IcrlParams, expert_steps: pl.DataFrame) -> BaselineResult:

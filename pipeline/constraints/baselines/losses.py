@@ -133,10 +133,8 @@ def quantile_huber_loss(
     Computed from the sorted targets instead of the B x N x M pairs: for each atom the
     targets split into four runs (u < -kappa, -kappa <= u < 0, 0 <= u <= kappa, u > kappa)
     on each of which the loss is linear or quadratic in the target, so prefix sums of t and
-    t^2 (float64) give the loss and its gradient in O(B (N + M) log(N + M)). With UAICRL's
-    100 x 100 atoms this is about 5 times cheaper than the dense pairs, whose memory traffic
-    was the largest single cost of a distributional PPO update
-    (benchmarks/quantile_loss_speed.py).
+    t^2 (float64) give the loss and its gradient in O(B (N + M) log(N + M)) instead of the
+    dense pairs' O(B N M) memory traffic (benchmarks/quantile_loss_speed.py compares them).
     """
     if pred.ndim != 2 or target.ndim != 2 or pred.shape[0] != target.shape[0]:
         raise ValueError(
@@ -221,7 +219,7 @@ def _sorted_quantile_huber(
 
 class _SortedQuantileHuber(torch.autograd.Function):
     """The quantile Huber loss with its gradient in pred, both from prefix sums (NumPy:
-    its small-array sorts are several times faster than torch's on CPU)."""
+    its small-array sorts are faster than torch's on CPU)."""
 
     @staticmethod
     def forward(ctx: Any, pred: torch.Tensor, target: torch.Tensor, kappa: float) -> torch.Tensor:

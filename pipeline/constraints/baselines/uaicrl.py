@@ -37,7 +37,6 @@ from iclpipe.constraints.baselines.common import (
     new_constraint,
     prepare,
     should_evaluate,
-    single_threaded,
 )
 from iclpipe.constraints.baselines.distributional import DistributionalParams, DistributionalPPO
 from iclpipe.constraints.baselines.icrl import (
@@ -49,6 +48,7 @@ from iclpipe.constraints.baselines.icrl import (
 from iclpipe.envs.registry import get_spec
 from iclpipe.errors import IclpipeError
 from iclpipe.metrics.nad import Combine
+from iclpipe.rl.threads import single_threaded
 
 NOTE_NO_FLOW = (
     "UAICRL core only: distributional (quantile) cost critic with a VaR "
@@ -164,7 +164,8 @@ class UaicrlParams:
 
 def learn_uaicrl(params: UaicrlParams, expert_steps: pl.DataFrame) -> BaselineResult:
     """Run the UAICRL-style learner on the expert's steps table; deterministic on CPU."""
-    return single_threaded(lambda: _learn(params.resolved(), expert_steps))
+    with single_threaded():
+        return _learn(params.resolved(), expert_steps)
 
 
 def _forward_params(p: UaicrlParams) -> DistributionalParams:
