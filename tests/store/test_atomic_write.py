@@ -14,8 +14,8 @@ from pathlib import Path
 import numpy as np
 import polars as pl
 import pytest
-from conftest import ALL_DTYPE_FEATURES, PROVENANCE, random_steps
 from polars.testing import assert_frame_equal
+from store_data import ALL_DTYPE_FEATURES, PROVENANCE, random_steps
 
 from iclpipe.errors import IclpipeError
 from iclpipe.store import Store, validate_store, write_store
@@ -58,7 +58,7 @@ _KILL_SCRIPT = textwrap.dedent(
     """
     import importlib.util, sys, time
     import numpy as np, polars as pl
-    spec = importlib.util.spec_from_file_location("store_conftest", {conftest!r})
+    spec = importlib.util.spec_from_file_location("store_data", {helpers!r})
     helpers = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(helpers)
     ALL_DTYPE_FEATURES, PROVENANCE = helpers.ALL_DTYPE_FEATURES, helpers.PROVENANCE
@@ -85,7 +85,7 @@ def test_sigkill_mid_write(tmp_path: Path, previous: bool) -> None:
     if previous:
         write_store(out, _batches(2), features=ALL_DTYPE_FEATURES, provenance=PROVENANCE)
         before = Store(out).steps()
-    script = _KILL_SCRIPT.format(conftest=str(Path(__file__).parent / "conftest.py"), out=str(out))
+    script = _KILL_SCRIPT.format(helpers=str(Path(__file__).parent / "store_data.py"), out=str(out))
     proc = subprocess.Popen([sys.executable, "-c", script], stdout=subprocess.PIPE, text=True)
     assert proc.stdout is not None
     assert proc.stdout.readline().strip() == "writing"

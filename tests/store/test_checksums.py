@@ -19,7 +19,7 @@ import polars as pl
 import pyarrow as pa
 import pyarrow.parquet as pq
 import pytest
-from conftest import ALL_DTYPE_FEATURES, PROVENANCE
+from store_data import ALL_DTYPE_FEATURES, PROVENANCE
 
 from iclpipe.cli.app import run
 from iclpipe.errors import IclpipeError

@@ -15,7 +15,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from conftest import ALL_DTYPE_FEATURES, random_steps
+from store_data import ALL_DTYPE_FEATURES, random_steps
 
 from iclpipe.cli.app import run
 from iclpipe.errors import IclpipeError

@@ -8,10 +8,10 @@ import numpy as np
 import polars as pl
 import pyarrow.parquet as pq
 import pytest
-from conftest import ALL_DTYPE_FEATURES, PROVENANCE, random_steps
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 from polars.testing import assert_frame_equal
+from store_data import ALL_DTYPE_FEATURES, PROVENANCE, random_steps
 
 from iclpipe.errors import IclpipeError
 from iclpipe.store import EpisodeColumn, Store, StoreBatch, validate_store, write_store
