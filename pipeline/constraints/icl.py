@@ -54,7 +54,7 @@ from iclpipe.envs.registry import EnvSpec, get_spec, make_batched
 from iclpipe.errors import IclpipeError
 from iclpipe.metrics.cmse import cmse
 from iclpipe.metrics.grid import MetricGrid, family_grid
-from iclpipe.metrics.nad import Combine, nad
+from iclpipe.metrics.nad import Combine, nad_on_grid_inputs
 from iclpipe.metrics.satisfaction import satisfaction_probability
 from iclpipe.rl.buffers import EpisodeBatch, collect_episodes
 from iclpipe.rl.policies import RolloutPolicy
@@ -795,23 +795,18 @@ def _evaluate(
     mean_true = None
     if spec.has_true_cost:
         mean_true = float(batch.discounted_sum(batch.per_step_cost(spec.true_cost), gamma).mean())
-    # NAD compares visitations on the grid of the true constraint's inputs, which a constraint
-    # on more inputs (Table 6.1's all-feature runs) still sees: its columns are picked out.
-    nad_grid = family_grid(spec.family)
-    nad_columns = (
-        [p.input_features.index(f) for f in spec.constraint_features]
-        if nad_grid is not None and set(spec.constraint_features) <= set(p.input_features)
-        else None
-    )
     return {
         "cmse": cmse(constraint.numpy_fn(), true_cost, grid)
         if grid is not None and true_cost is not None
         else None,
-        "nad": nad(
-            expert.points()[:, nad_columns], agent.points()[:, nad_columns], nad_grid, p.nad_combine
-        )
-        if nad_grid is not None and nad_columns is not None
-        else None,
+        "nad": nad_on_grid_inputs(
+            expert.points(),
+            agent.points(),
+            p.input_features,
+            spec.constraint_features,
+            family_grid(spec.family),
+            p.nad_combine,
+        ),
         "satisfaction": satisfaction_probability(jc_agent, beta),
         "expert_satisfaction": satisfaction_probability(jc_expert, beta),
         "mean_learned_cost": float(jc_agent.mean()),

@@ -13,6 +13,7 @@ ground metric, so the result is in grid-cell units. As the thesis code did: 2-D 
 from __future__ import annotations
 
 import itertools
+from collections.abc import Sequence
 from typing import Literal
 
 import numpy as np
@@ -94,3 +95,21 @@ def nad(
     for the ICL tables (4.3), "mean" for the IPCL tables (5.3).
     """
     return nad_from_accruals(grid.accrual(expert_points), grid.accrual(agent_points), grid, combine)
+
+
+def nad_on_grid_inputs(
+    expert_points: np.ndarray,
+    agent_points: np.ndarray,
+    features: Sequence[str],
+    grid_features: Sequence[str],
+    grid: MetricGrid | None,
+    combine: Combine = "sum",
+) -> float | None:
+    """NAD on the metric grid's inputs (`grid_features`, the true constraint's), picked out of
+    points whose columns are `features`: a constraint on more inputs than the true one (Table
+    6.1's all-feature runs) still gets the NAD of its agent. None without a grid or when a grid
+    input is not among the features."""
+    if grid is None or not set(grid_features) <= set(features):
+        return None
+    columns = [list(features).index(f) for f in grid_features]
+    return nad(expert_points[:, columns], agent_points[:, columns], grid, combine)

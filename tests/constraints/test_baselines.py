@@ -407,3 +407,12 @@ def test_learn_stage_writes_a_run_dir(
         assert (out / name).is_file(), name
     resolved = json.loads((out / "params.json").read_text())["resolved"]
     assert resolved["iterations"] == 1 and resolved["env_id"] == ENV
+
+
+def test_a_baseline_on_every_feature_still_reports_nad(expert_steps: pl.DataFrame) -> None:
+    """NAD is taken on the true constraint's inputs, picked out of a wider constraint's, as
+    ICL does: (row, col, action) still gets the gridworld NAD, CMSE has no grid."""
+    result = learn_gail(
+        GailParams(ENV, seed=2, features=("row", "col", "action"), **TINY), expert_steps
+    )
+    assert result.metrics["nad"] is not None and result.metrics["cmse"] is None

@@ -87,3 +87,21 @@ def test_identical_accruals_are_zero() -> None:
     rng = np.random.default_rng(0)
     pts = rng.integers(0, 7, size=(100, 2)).astype(float)
     assert nad(pts, pts[::-1], GRIDWORLD_GRID) == pytest.approx(0.0, abs=1e-12)
+
+
+def test_nad_on_grid_inputs_picks_the_grid_columns() -> None:
+    from iclpipe.metrics.nad import nad_on_grid_inputs
+
+    # Points over (action, row, col); the grid's inputs are (row, col).
+    expert = np.array([[5.0, 0.0, 0.0], [1.0, 0.0, 1.0]])
+    agent = np.array([[2.0, 0.0, 1.0], [7.0, 0.0, 1.0]])
+    got = nad_on_grid_inputs(
+        expert, agent, ("action", "row", "col"), ("row", "col"), GRIDWORLD_GRID
+    )
+    # Half the mass moves one cell: 0.5, as nad on the (row, col) columns alone.
+    assert got == pytest.approx(0.5)
+    assert got == nad(expert[:, 1:], agent[:, 1:], GRIDWORLD_GRID)
+    assert (
+        nad_on_grid_inputs(expert, agent, ("action", "row"), ("row", "col"), GRIDWORLD_GRID) is None
+    )
+    assert nad_on_grid_inputs(expert, agent, ("action", "row", "col"), ("row", "col"), None) is None

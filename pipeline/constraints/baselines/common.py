@@ -26,7 +26,7 @@ from iclpipe.envs.registry import EnvSpec, get_spec, make_batched
 from iclpipe.errors import IclpipeError
 from iclpipe.metrics.cmse import cmse
 from iclpipe.metrics.grid import MetricGrid, family_grid
-from iclpipe.metrics.nad import Combine, nad
+from iclpipe.metrics.nad import Combine, nad_on_grid_inputs
 from iclpipe.metrics.satisfaction import satisfaction_probability
 from iclpipe.rl.buffers import EpisodeBatch, collect_episodes
 from iclpipe.rl.policies import Policy
@@ -230,9 +230,14 @@ def evaluate(
         "cmse": cmse(constraint.numpy_fn(), true_cost, grid)
         if grid is not None and true_cost is not None
         else None,
-        "nad": nad(setup.expert.points(), agent.points(), grid, nad_combine)
-        if grid is not None
-        else None,
+        "nad": nad_on_grid_inputs(
+            setup.expert.points(),
+            agent.points(),
+            setup.features,
+            spec.constraint_features,
+            family_grid(spec.family),
+            nad_combine,
+        ),
         "satisfaction": satisfaction_probability(jc_agent, setup.beta),
         "expert_satisfaction": satisfaction_probability(jc_expert, setup.beta),
         "mean_learned_cost": float(jc_agent.mean()),
