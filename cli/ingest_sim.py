@@ -20,7 +20,8 @@ def rollouts_cmd(
     policy: Annotated[
         str,
         typer.Option(
-            "--policy", help="random | unconstrained | expert | RUN_DIR of `iclpipe learn`."
+            "--policy",
+            help="random | unconstrained (or nominal) | expert | RUN_DIR of `iclpipe learn`.",
         ),
     ] = "expert",
     episodes: Annotated[

@@ -46,7 +46,8 @@ class RolloutsParams:
     env: str
     """Environment id (`iclpipe/GridworldA-v0`) or short name (`GridworldA`)."""
     policy: str = "expert"
-    """random | unconstrained | expert | path of an `iclpipe learn` run directory."""
+    """random | unconstrained (the thesis's "nominal", accepted as a synonym) | expert | path of
+    an `iclpipe learn` run directory."""
     episodes: int = 50
     seed: int = 0
     beta: float | None = None
@@ -66,6 +67,22 @@ class RolloutsParams:
     """`soft` solver: reward lost per step, so the demonstrator prefers short paths."""
 
     def __post_init__(self) -> None:
+        if self.policy == "nominal":
+            # The thesis's word for the policy trained on the reward alone.
+            object.__setattr__(self, "policy", "unconstrained")
+        # A bare word that names no policy is refused here, before any heavy work; a path
+        # (possibly a pipeline step's run not made yet) is checked when the rollout starts.
+        if (
+            self.policy not in POLICIES
+            and "/" not in self.policy
+            and not Path(self.policy).exists()
+        ):
+            raise IclpipeError(
+                f"policy {self.policy!r} is not one of {', '.join(POLICIES)} (or nominal) and "
+                f"{Path(self.policy) / 'policy.safetensors'} does not exist",
+                "pass random, unconstrained (nominal), expert, or the --out folder of a finished "
+                "`iclpipe learn`",
+            )
         if self.episodes < 1:
             raise IclpipeError(
                 f"episodes must be >= 1, got {self.episodes}", "pass --episodes N with N >= 1"

@@ -195,6 +195,7 @@ def test_policy_from_run_dir(tmp_path: Path, capsys: pytest.CaptureFixture[str])
             "has no true constraint",
         ),
         (["--env", "GridworldA", "--solver", "magic"], "solver must be one of"),
+        (["--env", "GridworldA", "--policy", "greedy"], "is not one of random"),
         (["--env", "CartPole", "--solver", "soft"], "needs a tabular env"),
         (
             ["--env", "GridworldA", "--solver", "soft", "--temperature", "0"],
@@ -280,3 +281,12 @@ def test_driving_env_rollouts_need_and_use_the_recorded_store(
         == 1
     )
     assert "--store is for the driving envs" in capsys.readouterr().err and not grid.exists()
+
+
+def test_nominal_is_the_unconstrained_policy() -> None:
+    """The thesis's word is accepted and means the same params (so the same cached step)."""
+    from iclpipe.ingest.rollouts import RolloutsParams
+
+    assert RolloutsParams("GridworldA", policy="nominal") == RolloutsParams(
+        "GridworldA", policy="unconstrained"
+    )
