@@ -289,6 +289,12 @@ class IclParams:
                 f"delta must lie in (0, 1), got {self.delta}",
                 "pass a probability level strictly between 0 and 1 (--delta)",
             )
+        if self.density == "counts" and not all(discrete_features(spec, self.input_features)):
+            raise IclpipeError(
+                f"density 'counts' needs integer-valued constraint inputs; {self.env_id}'s "
+                f"{', '.join(self.input_features)} are not all integers",
+                "use density='flow' (the default outside the gridworlds)",
+            )
         if self.beta_delta not in ("off", "product", "log"):
             raise IclpipeError(
                 f"beta_delta must be off, product or log, not {self.beta_delta!r}",

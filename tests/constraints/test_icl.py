@@ -218,3 +218,13 @@ def test_null_constraint_inputs_are_rejected() -> None:
     )
     arrays = expert_trajectories(unordered, ("row", "col"), ENV).to_arrays()
     assert [a[:, 0].tolist() for a in arrays] == [[2.0, 3.0], [1.0]]
+
+
+def test_gridworld_defaults_use_the_cell_density_and_novel_points() -> None:
+    tuned = IclParams("iclpipe/GridworldA-v0").resolved()
+    assert (tuned.density, tuned.mixture_points) == ("counts", "novel")
+    thesis = IclParams("iclpipe/GridworldA-v0", settings="thesis").resolved()
+    assert (thesis.density, thesis.mixture_points) == ("flow", "all")
+    assert IclParams("iclpipe/CartPoleMR-v0").resolved().density == "flow"
+    with pytest.raises(IclpipeError, match="integer-valued"):
+        IclParams("iclpipe/CartPoleMR-v0", density="counts")
