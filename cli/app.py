@@ -2,8 +2,8 @@
 
 Command modules register themselves on the groups in `cli.groups`; this module imports them,
 adds the global options and turns `IclpipeError`, an OSError on a named file (permission
-denied, disk full) and a data library's panic into a two-part message with exit code 1 (usage errors exit 2). Heavy
-libraries are imported inside commands so `--help` stays fast.
+denied, disk full) and a data library's panic into a two-part message with exit code 1 (usage
+errors exit 2). Heavy libraries are imported inside commands so `--help` stays fast.
 """
 
 from __future__ import annotations
