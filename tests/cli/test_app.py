@@ -101,3 +101,24 @@ def test_console_script_exit_codes(tmp_path: Path) -> None:
     assert proc.returncode == 1 and "Traceback" not in proc.stderr
     proc = subprocess.run([str(exe), "store", "info"], capture_output=True, text=True)
     assert proc.returncode == 2
+
+
+def test_a_data_library_panic_is_a_two_part_error(
+    store: Path, capsys: pytest.CaptureFixture[str], monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """polars raises pyo3's PanicException (a BaseException) on a broken invariant: exit 1 with
+    the fix, no traceback."""
+
+    class PanicException(BaseException):
+        pass
+
+    def panic(*args: object, **kwargs: object) -> None:
+        raise PanicException("called `Option::unwrap()` on a `None` value")
+
+    import iclpipe.cli.store_cmds as store_cmds
+
+    monkeypatch.setattr(store_cmds, "store_summary", panic)
+    assert run(["store", "info", str(store)]) == 1
+    err = capsys.readouterr().err
+    assert "a data library failed" in err and "store validate --deep" in err
+    assert "Traceback" not in err
