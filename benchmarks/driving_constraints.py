@@ -19,7 +19,7 @@ Checks, each printed with its numbers and PASS/FAIL:
    moving towards it. Printed beside it: per side of the lane, the cost on the expert's own
    far-from-the-lane steps and on the same steps with the lateral velocity mirrored.
 3. HighD-S KS2ST: recorded drivers replayed in the env (expert) vs an unconstrained PPO agent
-   (nominal, `driving_data.NOMINAL_PPO`) on x, y, speed, acceleration, gap_front,
+   (nominal, `rl.ppo.DRIVING_PPO`) on x, y, speed, acceleration, gap_front,
    action_acceleration; speed, acceleration and gap_front must rank before x and y.
 4. (not run unless --with-ipcl) IPCL on highD with delta 0.5 and 0.9: implied time gaps.
 5. (not run unless --with-icl-selection) KS2ST with ICL on check 3's stores: HighD-S with

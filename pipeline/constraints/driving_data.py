@@ -8,11 +8,11 @@ built from one highD/exiD store:
   recorded actions, so every env feature (predicates included) is observed exactly as for an
   agent; the env reproduces the recorded speed and gap (pipeline/envs/highd_replay.py).
 - policy `unconstrained`: PPO trained on the env's reward alone (the thesis's nominal data for
-  the first round of feature selection), then rolled out. The settings are NOMINAL_PPO
+  the first round of feature selection), then rolled out. The settings are DRIVING_PPO
   (more and larger minibatches, higher learning rates, GAE), not the thesis's gridworld-sized
   PPO (Table B.1: 25 minibatches of 64 per epoch at lr 5e-4): at 25 Hz one acceleration moves
   the return very little, so that PPO's policy barely leaves its start, the "nominal" drives
-  like the recorded drivers and KS2ST has little to separate. With NOMINAL_PPO the agent
+  like the recorded drivers and KS2ST has little to separate. With DRIVING_PPO the agent
   speeds up and closes gaps (CHANGELOG.md has the numbers behind the choice).
 - policy `random`: uniform random actions.
 
@@ -34,16 +34,6 @@ import polars as pl
 from iclpipe.errors import IclpipeError
 
 POLICIES = ("replay", "unconstrained", "random")
-NOMINAL_PPO: dict[str, Any] = {
-    "activation": "tanh",
-    "lr": 1e-3,
-    "value_lr": 3e-3,
-    "minibatches": 200,
-    "minibatch_size": 256,
-    "gae_lambda": 0.9,
-    "init_log_std": 0.3,
-}
-"""PPOParams fields of the `unconstrained` nominal (module docstring says why)."""
 HIGHD_S = ("x", "y", "speed", "acceleration", "gap_front", "action_acceleration")
 """The HighD-S feature set of thesis Table 6.6 (this project's column names)."""
 _RECORDED_ACTION = {"highd": "action_acceleration", "exid": "action_lateral_velocity"}
@@ -63,7 +53,7 @@ class DrivingRolloutsParams:
     replacement with `seed`; the same draw for every policy)."""
     seed: int = 0
     rl_epochs: int = 60
-    """PPO epochs for `unconstrained` (NOMINAL_PPO settings)."""
+    """PPO epochs for `unconstrained` (DRIVING_PPO settings)."""
 
     def __post_init__(self) -> None:
         if self.policy not in POLICIES:
@@ -155,7 +145,7 @@ def _policy(
         rng = np.random.default_rng(params.seed)
         low, high = (-5.0, 5.0) if spec.family == "highd" else (-3.0, 3.0)
         return (lambda obs, t: rng.uniform(low, high, size=(len(obs), 1))), {"trainer": "random"}
-    from iclpipe.rl.ppo import PPOParams, train_ppo
+    from iclpipe.rl.ppo import DRIVING_PPO, PPOParams, train_ppo
 
     t0 = time.perf_counter()
     result = train_ppo(
@@ -165,7 +155,7 @@ def _policy(
             seed=params.seed,
             epochs=params.rl_epochs,
             env_kwargs=(("store", params.store),),
-            **NOMINAL_PPO,
+            **DRIVING_PPO,
         )
     )
     # Clipped to the action bounds: the store records the actions the env executed.
@@ -173,7 +163,7 @@ def _policy(
     settings = {
         "trainer": "ppo-unconstrained",
         "epochs": params.rl_epochs,
-        **NOMINAL_PPO,
+        **DRIVING_PPO,
         "train_seconds": round(time.perf_counter() - t0, 2),
         "final_mean_return": result.history[-1]["mean_return"],
     }

@@ -32,7 +32,6 @@ import polars as pl
 import torch
 
 from iclpipe.constraints.density import CountDensity, Density
-from iclpipe.constraints.driving_data import NOMINAL_PPO
 from iclpipe.constraints.flow import fit_flow
 from iclpipe.constraints.forward_rl import dp_policy, lp_policy, ppo_policy, soft_policy_under
 from iclpipe.constraints.ipcl import IpclSettings
@@ -58,6 +57,7 @@ from iclpipe.metrics.nad import Combine, nad_on_grid_inputs
 from iclpipe.metrics.satisfaction import satisfaction_probability
 from iclpipe.rl.buffers import EpisodeBatch, collect_episodes
 from iclpipe.rl.policies import RolloutPolicy
+from iclpipe.rl.ppo import DRIVING_PPO
 from iclpipe.rl.soft_vi import DEFAULT_STEP_PENALTY, DEFAULT_TEMPERATURE
 from iclpipe.rl.threads import single_threaded
 
@@ -162,7 +162,7 @@ TUNED_SETTINGS: dict[str, dict[str, Any]] = {
         "iterations": 6,
         "rl_epochs": 30,
         "snapshot_every": 15,
-        "rl_overrides": tuple(NOMINAL_PPO.items()),
+        "rl_overrides": tuple(DRIVING_PPO.items()),
         "initial_cost": 1e-3,
     },
     "exid": dict(THESIS_SETTINGS["exid"]),
@@ -227,7 +227,7 @@ class IclParams:
       infeasible, with a margin so the forward step does not find it feasible again.
     - Gridworld PPO runs: rl_preset "fast" (ppo.penalty_fast_defaults) and keep_best.
     - CartPole and the robots: the code's settings.
-    - highD: PPO with driving_data.NOMINAL_PPO's settings, 6 iterations x 30 epochs and a start
+    - highD: PPO with rl.ppo.DRIVING_PPO's settings, 6 iterations x 30 epochs and a start
       at 1e-3: at 25 Hz one acceleration moves the return very little, and with beta 0.1 the
       expert's per-step cost budget is about beta (1 - gamma).
     - IPCL (ipcl.learn_ipcl) uses PPO with the PCRL hook wherever it uses PPO.

@@ -179,6 +179,20 @@ def lagrangian_defaults(env_id: str, **overrides: Any) -> PPOParams:
     return replace(base, **overrides)
 
 
+DRIVING_PPO: dict[str, Any] = {
+    "activation": "tanh",
+    "lr": 1e-3,
+    "value_lr": 3e-3,
+    "minibatches": 200,
+    "minibatch_size": 256,
+    "gae_lambda": 0.9,
+    "init_log_std": 0.3,
+}
+"""PPOParams fields for the 25 Hz driving envs (the nominal of `constraints.driving_data`, and
+ICL's forward step on highD): more and larger minibatches, higher learning rates and GAE, since
+one acceleration there moves the return very little (CHANGELOG.md has the measurements)."""
+
+
 def penalty_fast_defaults(env_id: str, **overrides: Any) -> PPOParams:
     """PPO-penalty tuned for the gridworlds' 150 epochs (the tests' and ICL's tuned settings).
 

@@ -138,10 +138,10 @@ def test_exact_forward_step_and_settings(expert_steps: pl.DataFrame) -> None:
 
 
 def test_family_ppo_overrides_merge_under_the_callers() -> None:
-    from iclpipe.constraints.driving_data import NOMINAL_PPO
+    from iclpipe.rl.ppo import DRIVING_PPO
 
     highd = IclParams("iclpipe/HighDCarFollowing-v0", rl_overrides=(("lr", 5e-4),)).resolved()
-    assert dict(highd.rl_overrides) == {**NOMINAL_PPO, "lr": 5e-4}
+    assert dict(highd.rl_overrides) == {**DRIVING_PPO, "lr": 5e-4}
     assert highd.resolved().rl_overrides == highd.rl_overrides  # idempotent
     assert (highd.iterations, highd.rl_epochs) == (6, 30)
     thesis = IclParams("iclpipe/HighDCarFollowing-v0", settings="thesis").resolved()
