@@ -17,8 +17,8 @@ from iclpipe.ingest.synthetic_highd import (
     synth_highd,
 )
 
-# The two real recordingMeta rows of driving-datasets.md; "..." there elides
-# totalDrivenDistance and totalDrivenTime.
+# Two recordingMeta rows in the layout of the published highD dataset (datasets/README.md); "..."
+# elides totalDrivenDistance and totalDrivenTime.
 REAL_META_ROWS = [
     "3,25,2,-1.00,09.2017,Tue,09:54,1.011520e+03,...,914,685,229,8.53;12.49;16.33,21.02;24.98;28.82",
     "17,25,5,-1.00,09.2017,Fri,09:35,9.119200e+02,...,977,793,184,7.68;11.89;15.73,20.53;24.50;28.46",
