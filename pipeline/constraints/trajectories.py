@@ -130,9 +130,10 @@ def mixture_costs(
     """The mixture's Jc as ICL's adjustment raises it: the value is each trajectory's whole
     discounted cost (clamped at `cap`); the gradient flows only through `points` ((N, T)
     weights; None: every step), and not at all once a trajectory's cost exceeds `cap`."""
-    jc = discounted_costs(constraint, batch, gamma)
+    weighted = step_costs(constraint, batch) * batch.discount_weights(gamma)
+    jc = weighted.sum(dim=1)
     if points is not None:
-        some = discounted_costs(constraint, batch, gamma, points)
+        some = (weighted * points).sum(dim=1)
         jc = some + (jc - some).detach()
     if cap is not None:
         jc = torch.clamp(jc, max=cap)

@@ -257,34 +257,6 @@ def _check_table(table: Table, features: Sequence[str], what: str) -> None:
         raise nonfinite_error(bad, rows(table), what)
 
 
-def rank_with_resampling(
-    expert: Table,
-    nominal: Table,
-    features: Sequence[str],
-    discrete: Mapping[str, bool],
-    sample_nominal: NominalSampler,
-    *,
-    limit: int | None = None,
-    workers: int = 1,
-    on_pick: Callable[[int, Pick], None] | None = None,
-    until: Sequence[str] | None = None,
-    stop_above: float | None = None,
-) -> list[Pick]:
-    """The picks of `run_rounds` (same arguments)."""
-    return run_rounds(
-        expert,
-        nominal,
-        features,
-        discrete,
-        sample_nominal,
-        limit=limit,
-        workers=workers,
-        on_pick=on_pick,
-        until=until,
-        stop_above=stop_above,
-    ).picks
-
-
 def run_rounds(
     expert: Table,
     nominal: Table,

@@ -15,7 +15,6 @@ from iclpipe.features.conditional import (
     Table,
     cell_ids,
     conditional_scores,
-    rank_with_resampling,
     run_rounds,
 )
 from iclpipe.features.ks import ks_2samp
@@ -133,13 +132,13 @@ def test_bogus_copy_falls_behind_with_resampling() -> None:
     def never(selected: tuple[str, ...]) -> Table:
         raise AssertionError("plain KS2ST must not resample")
 
-    plain = rank_with_resampling(expert, nominal, features, discrete, never, limit=1)
+    plain = run_rounds(expert, nominal, features, discrete, never, limit=1).picks
     scores, _ = conditional_scores(expert, nominal, features, [], discrete)
     assert {plain[0].feature} <= {"x", "x_bogus"}
     no_icl = sorted(features, key=lambda f: (scores[f].p_value, -scores[f].statistic))
     assert set(no_icl[:2]) == {"x", "x_bogus"}
 
-    picks = rank_with_resampling(expert, nominal, features, discrete, sampler)
+    picks = run_rounds(expert, nominal, features, discrete, sampler).picks
     order = [p.feature for p in picks]
     assert set(order[:1]) <= {"x", "x_bogus"}
     assert order[1] == "v"
@@ -154,7 +153,7 @@ def test_resampled_data_is_checked() -> None:
     nominal = _bogus_world(rng, 100, set())
     features = ["x", "v"]
     with pytest.raises(IclpipeError, match="lacks feature"):
-        rank_with_resampling(
+        run_rounds(
             expert,
             nominal,
             features,
@@ -162,7 +161,7 @@ def test_resampled_data_is_checked() -> None:
             lambda s: _table(x=np.ones(5)),
         )
     with pytest.raises(IclpipeError, match="no rows"):
-        rank_with_resampling(
+        run_rounds(
             expert,
             nominal,
             features,
@@ -176,13 +175,13 @@ def test_until_stops_the_rounds_once_its_features_are_picked() -> None:
     calls: list[tuple[str, ...]] = []
     sampler = _recording_sampler(calls)
 
-    picks = rank_with_resampling(expert, nominal, features, discrete, sampler, until=["v"])
+    picks = run_rounds(expert, nominal, features, discrete, sampler, until=["v"]).picks
     order = [p.feature for p in picks]
     # v comes second (test above), so exactly one resampling round runs and nothing after v.
     assert order[-1] == "v" and len(order) == 2
     assert calls == [tuple(order[:1])]
     with pytest.raises(IclpipeError, match="not ranked: nope"):
-        rank_with_resampling(expert, nominal, features, discrete, sampler, until=["nope"])
+        run_rounds(expert, nominal, features, discrete, sampler, until=["nope"])
 
 
 def test_stop_above_ends_the_rounds_and_orders_the_rest_by_the_last_round() -> None:
@@ -194,7 +193,7 @@ def test_stop_above_ends_the_rounds_and_orders_the_rest_by_the_last_round() -> N
         calls.append(selected)
         return _bogus_world(np.random.default_rng(99), 2000, set(features))
 
-    picks = rank_with_resampling(expert, nominal, features, discrete, matching, stop_above=0.01)
+    picks = run_rounds(expert, nominal, features, discrete, matching, stop_above=0.01).picks
     assert calls == [(picks[0].feature,)]
     assert [p.round for p in picks] == [1] + [2] * (len(features) - 1)
     assert sorted(p.feature for p in picks) == sorted(features)
@@ -202,9 +201,9 @@ def test_stop_above_ends_the_rounds_and_orders_the_rest_by_the_last_round() -> N
     assert all(p.p_value > 0.01 for p in last[:1])
     keys = [(p.p_value, -p.statistic) for p in last]
     assert keys == sorted(keys)
-    capped = rank_with_resampling(
+    capped = run_rounds(
         expert, nominal, features, discrete, matching, stop_above=0.01, limit=2
-    )
+    ).picks
     assert [p.feature for p in capped] == [p.feature for p in picks[:2]]
 
 
@@ -237,14 +236,14 @@ def test_rounds_run_and_why_they_stop(kw: dict[str, object], rounds: int, stoppe
         assert len(res.picks) == len(features)  # the last round orders the rest
         assert {p.round for p in res.picks[rounds - 1 :]} == {rounds}
     assert (
-        rank_with_resampling(
+        run_rounds(
             expert,
             nominal,
             features,
             discrete,
             _recording_sampler([]),
             **kw,  # type: ignore[arg-type]
-        )
+        ).picks
         == res.picks
     )
 
