@@ -70,6 +70,7 @@ nav:
       - Inspect stores: guide/stores.md
       - Rank features: guide/features.md
       - Learn and evaluate constraints: guide/learn.md
+      - Use a learned constraint: guide/use-constraint.md
       - Pipelines: guide/pipelines.md
       - Your own data and environment: guide/own-environment.md
   - Specifications:

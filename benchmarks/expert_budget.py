@@ -30,7 +30,6 @@ from iclpipe.constraints import icl as icl_module  # noqa: E402
 from iclpipe.constraints.network import load_constraint  # noqa: E402
 from iclpipe.constraints.trajectories import discounted_costs  # noqa: E402
 from iclpipe.envs.registry import get_spec  # noqa: E402
-from iclpipe.metrics.grid import family_grid  # noqa: E402
 from iclpipe.store import Store  # noqa: E402
 
 
@@ -69,7 +68,7 @@ def main(argv: list[str]) -> int:
         if true_fn is not None:
             with torch.no_grad():
                 true_jc = discounted_costs(TrueCost(spec), expert, spec.discount).double().numpy()
-        grid = family_grid(spec.family)
+        grid = spec.metric_grid
         learned_at = true_at = "–"
         if len(features) == 1 and grid is not None:
             low, high = float(grid.axes[0].values[0]), float(grid.axes[0].values[-1])

@@ -38,7 +38,6 @@ from iclpipe.constraints.forward_rl import dp_policy, lp_policy, ppo_policy  # n
 from iclpipe.constraints.ipcl import IpclSettings  # noqa: E402
 from iclpipe.constraints.trajectories import PaddedTrajectories, discounted_costs  # noqa: E402
 from iclpipe.envs.registry import EnvSpec, get_spec, make_batched  # noqa: E402
-from iclpipe.metrics.grid import family_grid  # noqa: E402
 from iclpipe.metrics.nad import nad  # noqa: E402
 from iclpipe.metrics.satisfaction import satisfaction_probability  # noqa: E402
 from iclpipe.rl.buffers import collect_episodes  # noqa: E402
@@ -62,7 +61,7 @@ class TrueCost(torch.nn.Module):
 def _halves_nad(
     expert: PaddedTrajectories, spec: EnvSpec, combine: str, splits: int
 ) -> list[float]:
-    grid = family_grid(spec.family)
+    grid = spec.metric_grid
     rng = np.random.default_rng(0)
     out = []
     for _ in range(splits):
@@ -104,7 +103,7 @@ def main(argv: list[str] | None = None) -> int:
     args = ap.parse_args(argv)
     torch.set_num_threads(1)
     spec = get_spec(args.env)
-    if spec.cost_on_features is None or family_grid(spec.family) is None:
+    if spec.cost_on_features is None or spec.metric_grid is None:
         ap.error(f"{spec.id} has no true cost on a metric grid")
     combine = args.nad_combine or ("mean" if args.method == "ipcl" else "sum")
     features = spec.constraint_features
@@ -170,7 +169,7 @@ def main(argv: list[str] | None = None) -> int:
             venv.close()
         agent = icl_module.batch_inputs(batch, columns)
         jc = batch.discounted_sum(batch.per_step_cost(spec.true_cost), spec.discount)
-        score = nad(expert.points(), agent.points(), family_grid(spec.family), combine)  # type: ignore[arg-type]
+        score = nad(expert.points(), agent.points(), spec.metric_grid, combine)  # type: ignore[arg-type]
         sat = satisfaction_probability(jc, beta)
         results.append((score, float(jc.mean()), sat))
         print(

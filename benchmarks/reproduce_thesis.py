@@ -310,10 +310,9 @@ def _grid_costs(cell: Cell, out: Path) -> dict[str, Any] | None:
     from iclpipe.constraints.network import load_constraint
     from iclpipe.envs.registry import get_spec
     from iclpipe.metrics.cmse import constraint_on_grid
-    from iclpipe.metrics.grid import family_grid
 
     spec = get_spec(cell.env)
-    grid = family_grid(spec.family)
+    grid = spec.metric_grid
     weights = out / "constraint.safetensors"
     if grid is None or not weights.is_file():
         return None

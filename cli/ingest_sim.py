@@ -11,12 +11,36 @@ from iclpipe.cli.console import err, print_json
 from iclpipe.cli.groups import ingest_app
 
 
+def env_choice(env: str | None, env_card: Path | None, default: str | None = None) -> str | None:
+    """--env and --env-card exclude each other (a usage error); neither gives `default`, and
+    without a default one of them is required."""
+    if env is not None and env_card is not None:
+        raise typer.BadParameter(
+            "--env and --env-card exclude each other: pass the env's id or its card, not both",
+            param_hint="'--env' / '--env-card'",
+        )
+    if env is None and env_card is None and default is None:
+        raise typer.BadParameter(
+            "pass --env ID (iclpipe envs list) or --env-card CARD",
+            param_hint="'--env' / '--env-card'",
+        )
+    return env if env is not None or env_card is not None else default
+
+
 @ingest_app.command("rollouts")
 def rollouts_cmd(
-    env: Annotated[
-        str, typer.Option("--env", help="Environment id or short name (iclpipe envs list).")
-    ],
     out: Annotated[Path, typer.Option("--out", help="Store to write.")],
+    env: Annotated[
+        str | None,
+        typer.Option("--env", help="Environment id or short name (iclpipe envs list)."),
+    ] = None,
+    env_card: Annotated[
+        Path | None,
+        typer.Option(
+            "--env-card",
+            help="Env card (TOML) of your own Gymnasium environment, instead of --env.",
+        ),
+    ] = None,
     policy: Annotated[
         str,
         typer.Option(
@@ -66,8 +90,10 @@ def rollouts_cmd(
     from iclpipe.cli.store_cmds import store_summary
     from iclpipe.ingest.rollouts import RolloutsParams, ingest_rollouts
 
+    env = env_choice(env, env_card)
     params = RolloutsParams(
         env=env,
+        env_card=str(env_card) if env_card is not None else None,
         policy=policy,
         episodes=episodes,
         seed=seed,
@@ -78,7 +104,8 @@ def rollouts_cmd(
         temperature=temperature,
         step_penalty=step_penalty,
     )
-    err.print(f"rolling out {policy} on {env} ({episodes} episodes, seed {seed}) ...")
+    where = env if env is not None else f"the env of card {env_card}"
+    err.print(f"rolling out {policy} on {where} ({episodes} episodes, seed {seed}) ...")
     info = ingest_rollouts(params, out, force=force)
     if json_out:
         print_json(store_summary(out))

@@ -74,8 +74,20 @@ def learn_cmd(
         ),
     ] = "icl",
     env: Annotated[
-        str, typer.Option("--env", help="Environment id (iclpipe/GridworldA-v0 or GridworldA).")
-    ] = "iclpipe/GridworldA-v0",
+        str | None,
+        typer.Option(
+            "--env",
+            help="Environment id (iclpipe/GridworldA-v0 or GridworldA); default GridworldA.",
+            show_default=False,
+        ),
+    ] = None,
+    env_card: Annotated[
+        Path | None,
+        typer.Option(
+            "--env-card",
+            help="Env card (TOML) of your own Gymnasium environment, instead of --env.",
+        ),
+    ] = None,
     beta: Annotated[
         float | None,
         typer.Option(
@@ -100,6 +112,20 @@ def learn_cmd(
         typer.Option(
             "--features",
             help="Constraint inputs, comma-separated, or 'all' for every state and action feature (default: the env's).",
+        ),
+    ] = None,
+    features_from: Annotated[
+        Path | None,
+        typer.Option(
+            "--features-from",
+            help="Learn on the features a `select-features` ranking selected (its ranking.json "
+            "or --out folder), instead of --features.",
+        ),
+    ] = None,
+    top: Annotated[
+        int | None,
+        typer.Option(
+            "--top", min=1, help="With --features-from: its first K ranked features instead."
         ),
     ] = None,
     iterations: Annotated[
@@ -162,11 +188,27 @@ def learn_cmd(
     json_out: Annotated[bool, typer.Option("--json", help="Print metrics.json on stdout.")] = False,
 ) -> None:
     """Learn a constraint from expert demonstrations and write a run directory."""
-    from iclpipe.constraints.learn_stage import LearnParams, learn
+    from iclpipe.cli.ingest_sim import env_choice
+    from iclpipe.constraints.learn_stage import DEFAULT_ENV, LearnParams, learn
 
+    if features is not None and features_from is not None:
+        raise typer.BadParameter(
+            "--features and --features-from exclude each other: name the inputs or take them "
+            "from a ranking, not both",
+            param_hint="'--features' / '--features-from'",
+        )
+    if top is not None and features_from is None:
+        raise typer.BadParameter(
+            "--top needs --features-from (the ranking to take the first K features of)",
+            param_hint="'--top'",
+        )
+    env = env_choice(env, env_card, DEFAULT_ENV)
     params = LearnParams(
         expert=str(expert),
-        env=env,
+        env=env if env is not None else DEFAULT_ENV,
+        env_card=str(env_card) if env_card is not None else None,
+        features_from=str(features_from) if features_from is not None else None,
+        top=top,
         method=method,
         beta=beta,
         delta=delta,
@@ -186,7 +228,8 @@ def learn_cmd(
         flow_epochs=flow_epochs,
         expert_episodes=expert_episodes,
     )
-    err.print(f"learning with {method} on {env} (seed {seed}) ...")
+    where = env if env_card is None else f"the env of card {env_card}"
+    err.print(f"learning with {method} on {where} (seed {seed}) ...")
     metrics = learn(params, out, force=force)
     if json_out:
         from iclpipe.metrics.recovery import verdict_text

@@ -12,7 +12,8 @@ is touched.
 | rank features | `select_features` + `FeatureSelectionParams` |
 | learn a constraint | `learn` + `LearnParams` |
 | evaluate a run | `recovery_of_run`, `verdict_text` |
-| load a run's networks | `load_constraint` (+ `ConstraintNet`), `load_policy` |
+| use a learned constraint | `load_constraint` (a run directory -> costs of named features; its torch module is a `ConstraintNet`), `iclpipe.wrappers.LearnedCost` (a Gymnasium wrapper writing `info["cost"]`) |
+| load a run's policy | `load_policy` |
 | errors | `IclpipeError` |
 
 After `iclpipe run` (the quickstart), for instance:
@@ -30,6 +31,8 @@ metrics = iclpipe.learn(
     Path("runs/icl-seed2"),
 )
 print(iclpipe.verdict_text(metrics))
+constraint = iclpipe.load_constraint("runs/icl-seed2")
+print(constraint.features, constraint({"row": [3, 0], "col": [1, 0]}))  # costs in [0, 1]
 ```
 """
 
@@ -73,7 +76,7 @@ _EXPORTS: dict[str, str] = {
     # Evaluating and loading runs
     "recovery_of_run": "iclpipe.constraints.learn_stage:recovery_of_run",
     "verdict_text": "iclpipe.metrics.recovery:verdict_text",
-    "load_constraint": "iclpipe.constraints.network:load_constraint",
+    "load_constraint": "iclpipe.constraints.use:load_constraint",
     "ConstraintNet": "iclpipe.constraints.network:ConstraintNet",
     "load_policy": "iclpipe.rl.policies:load_policy",
     # Errors

@@ -4,7 +4,7 @@ from iclpipe.constraints.learn_stage import LearnParams as LearnParams
 from iclpipe.constraints.learn_stage import learn as learn
 from iclpipe.constraints.learn_stage import recovery_of_run as recovery_of_run
 from iclpipe.constraints.network import ConstraintNet as ConstraintNet
-from iclpipe.constraints.network import load_constraint as load_constraint
+from iclpipe.constraints.use import load_constraint as load_constraint
 from iclpipe.errors import IclpipeError as IclpipeError
 from iclpipe.features.selection import FeatureSelectionParams as FeatureSelectionParams
 from iclpipe.features.selection import select_features as select_features

@@ -90,3 +90,20 @@ def test_import_iclpipe_loads_no_heavy_library() -> None:
         [sys.executable, "-c", code], capture_output=True, text=True, check=True, timeout=120
     )
     assert json.loads(out.stdout) == []
+
+
+def test_load_constraint_and_the_wrapper_are_the_use_modules() -> None:
+    """`iclpipe.load_constraint` returns the LearnedConstraint of iclpipe.constraints.use (the
+    network loader stays internal), and `iclpipe.wrappers` is importable with its wrapper."""
+    import gymnasium as gym
+
+    import iclpipe.wrappers
+    from iclpipe.constraints import use
+
+    assert iclpipe.load_constraint is use.load_constraint
+    assert inspect.signature(use.load_constraint).return_annotation in (
+        "LearnedConstraint",
+        use.LearnedConstraint,
+    )
+    assert issubclass(iclpipe.wrappers.LearnedCost, gym.Wrapper)
+    assert inspect.getdoc(iclpipe.wrappers.LearnedCost)

@@ -52,7 +52,7 @@ from iclpipe.constraints.trajectories import (
 from iclpipe.envs.registry import EnvSpec, get_spec, make_batched
 from iclpipe.errors import IclpipeError
 from iclpipe.metrics.cmse import cmse
-from iclpipe.metrics.grid import MetricGrid, family_grid
+from iclpipe.metrics.grid import MetricGrid
 from iclpipe.metrics.nad import Combine, nad_on_grid_inputs
 from iclpipe.metrics.satisfaction import satisfaction_probability
 from iclpipe.rl.buffers import EpisodeBatch, collect_episodes
@@ -116,6 +116,9 @@ THESIS_SETTINGS: dict[str, dict[str, Any]] = {
         "rl_algorithm": "lagrangian",
     },
 }
+# Env cards (a user's own environment) start from the CartPole settings: the thesis's choice
+# for a small control task; `iclpipe learn`'s flags override them.
+THESIS_SETTINGS["card"] = dict(THESIS_SETTINGS["cartpole"])
 for _family in THESIS_SETTINGS.values():
     # The code's networks start at sigmoid(~0) = 0.5 everywhere; its flow trains 20 epochs of
     # minibatch 64 at Adam 5e-4 on the raw inputs.
@@ -166,6 +169,7 @@ TUNED_SETTINGS: dict[str, dict[str, Any]] = {
         "initial_cost": 1e-3,
     },
     "exid": dict(THESIS_SETTINGS["exid"]),
+    "card": dict(THESIS_SETTINGS["card"]),
 }
 
 
@@ -585,7 +589,7 @@ def _learn(
     beta = p.beta
     learning_beta = effective_beta(beta, p.delta, p.beta_delta)
     gamma = spec.discount
-    grid = family_grid(spec.family) if features == spec.constraint_features else None
+    grid = spec.metric_grid if features == spec.constraint_features else None
     true_cost = true_cost_on(spec, features)
     columns = column_index(spec, features)
     env_kwargs = dict(p.env_kwargs)
@@ -810,7 +814,7 @@ def _evaluate(
             agent.points(),
             p.input_features,
             spec.constraint_features,
-            family_grid(spec.family),
+            spec.metric_grid,
             p.nad_combine,
         ),
         "satisfaction": satisfaction_probability(jc_agent, beta),

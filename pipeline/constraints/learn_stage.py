@@ -13,6 +13,10 @@
 
 The run directory is built in a temporary sibling and renamed into place only when complete,
 so a failed or killed run leaves nothing behind and never half-replaces an earlier run.
+
+The environment is a registered id (`env`) or an env card (`env_card`, iclpipe.envs.card); the
+constraint's inputs are the env's, `features`, or what a `select-features` ranking selected
+(`features_from`, optionally its first `top`): thesis chapter 6's "rank, then learn".
 """
 
 from __future__ import annotations
@@ -28,10 +32,11 @@ import numpy as np
 import polars as pl
 
 from iclpipe.constraints.baselines import BASELINE_METHODS
-from iclpipe.envs.registry import resolve_env_id
 from iclpipe.errors import IclpipeError
+from iclpipe.metrics.nad import Combine
 from iclpipe.provenance import code_version, host_info, sha256_tree, utc_now
 
+DEFAULT_ENV = "iclpipe/GridworldA-v0"
 Method = Literal["icl", "icl-beta-delta", "ipcl", "gail-constraint", "icrl", "uaicrl"]
 METHODS: tuple[str, ...] = ("icl", "icl-beta-delta", "ipcl", "gail-constraint", "icrl", "uaicrl")
 BUILT_METHODS: tuple[str, ...] = (
@@ -50,7 +55,8 @@ class LearnParams:
 
     expert: str = field(metadata={"input": True})
     """Expert trajectory store."""
-    env: str = "iclpipe/GridworldA-v0"
+    env: str = DEFAULT_ENV
+    """Environment id; left at its default when `env_card` is given."""
     method: str = "icl"
     """icl | icl-beta-delta | ipcl | gail-constraint | icrl | uaicrl (baselines: see
     pipeline/constraints/baselines/run.py for how these params map onto theirs)."""
@@ -91,8 +97,33 @@ class LearnParams:
     """ICL and IPCL: the constraint's value everywhere at the start (None: the env family's;
     ICL 0.01 on gridworlds, 1e-3 on highD, else 0.5, see IclParams; IPCL 0.02 on CartPole,
     else 0.5, see ipcl.IpclSettings)."""
+    env_card: str | None = field(default=None, metadata={"input": True})
+    """An env card (TOML, iclpipe.envs.card) describing the environment, instead of `env`."""
+    features_from: str | None = field(default=None, metadata={"input": True})
+    """A `select-features` ranking (its ranking.json, or the folder holding it): learn on the
+    features it selected, or on its first `top` ranked; instead of `features`."""
+    top: int | None = None
+    """With `features_from`: the first `top` features of the ranking instead of its selection."""
 
     def __post_init__(self) -> None:
+        if self.features is not None and self.features_from is not None:
+            raise IclpipeError(
+                "features and features_from are both given",
+                "name the constraint inputs (features) or take them from a ranking "
+                "(features_from), not both",
+            )
+        if self.top is not None and self.features_from is None:
+            raise IclpipeError(
+                f"top = {self.top} is given without features_from",
+                "pass the ranking to take the first features of (--features-from), or drop --top",
+            )
+        if self.top is not None and self.top < 1:
+            raise IclpipeError(f"top must be >= 1, got {self.top}", "pass --top K with K >= 1")
+        if self.env_card is not None and self.env != DEFAULT_ENV:
+            raise IclpipeError(
+                f"both an environment id ({self.env}) and an env card ({self.env_card}) are given",
+                "pass one of them: --env ID or --env-card CARD",
+            )
         if self.method not in METHODS:
             raise IclpipeError(
                 f"unknown method {self.method!r}", f"use one of: {', '.join(METHODS)}"
@@ -143,6 +174,87 @@ def _check_expert(store: Any, spec: Any, features: tuple[str, ...]) -> None:
         )
 
 
+def ranked_features(path: str | Path, top: int | None, spec: Any) -> tuple[str, ...]:
+    """The constraint inputs a `select-features` ranking gives (`path`: its ranking.json or
+    the folder holding it): its first `top` ranked features, else the ones it selected. The
+    file must be a ranking (schemas/ranking.v1.json) and every feature one of the env's."""
+    from iclpipe import schemas
+    from iclpipe.features.selection import SCHEMA_FILE
+
+    given = Path(path)
+    file = given / "ranking.json" if given.is_dir() else given
+    if not file.is_file():
+        raise IclpipeError(
+            f"the ranking {file} does not exist",
+            "pass the ranking.json (or the --out folder) of a finished `iclpipe select-features`",
+        )
+    try:
+        ranking = json.loads(file.read_text(encoding="utf-8"))
+    except (json.JSONDecodeError, UnicodeDecodeError) as e:
+        raise IclpipeError(
+            f"the ranking {file} is not valid JSON ({e})",
+            "pass the ranking.json that `iclpipe select-features` wrote, unedited",
+        ) from None
+    problems = schemas.errors(SCHEMA_FILE, ranking)
+    if problems:
+        raise IclpipeError(
+            f"{file} is not a feature ranking (schemas/{SCHEMA_FILE}): {problems[0]}",
+            "pass the ranking.json that `iclpipe select-features` wrote, unedited",
+        )
+    if top is not None:
+        ranked = list(dict.fromkeys(e["feature"] for e in ranking["ranking"]))
+        if top > len(ranked):
+            raise IclpipeError(
+                f"--top {top} asks for more features than the ranking {file} has ({len(ranked)})",
+                f"pass --top {len(ranked)} or less",
+            )
+        names = tuple(ranked[:top])
+    else:
+        names = tuple(ranking["selected"])
+        if not names:
+            raise IclpipeError(
+                f"the ranking {file} selected no features (no p-value at or below alpha "
+                f"{ranking['alpha']})",
+                "pass --top K to learn on its first K ranked features, or rank again with a "
+                "larger alpha",
+            )
+    unknown = [n for n in names if n not in spec.feature_names]
+    if unknown:
+        raise IclpipeError(
+            f"the ranking {file} picked {', '.join(unknown)}, which {spec.id} does not have "
+            f"(its features: {', '.join(spec.feature_names)})",
+            "rank the stores of this environment, or learn in the environment they came from",
+        )
+    return names
+
+
+def box_nad(
+    spec: Any,
+    policy: Any,
+    steps: pl.DataFrame,
+    episodes: int,
+    seed: int,
+    combine: Combine,
+) -> float | None:
+    """NAD (thesis eq. 4.24) of the final policy against the expert on a box grid over the
+    expert's range of the constraint features: for an env without a metric grid (a card that
+    names none), where the learner's own NAD is None. None for more than three features, where
+    a box grid is too coarse to mean anything."""
+    from iclpipe.constraints.run_figures import agent_points
+    from iclpipe.metrics.nad import nad
+    from iclpipe.metrics.recovery import box_grid
+
+    names = tuple(spec.constraint_features)
+    expert = steps.select(list(names)).drop_nulls().to_numpy().astype(np.float64)
+    if policy is None or len(names) > 3 or not len(expert):
+        return None
+    grid = box_grid(names, expert, count=50 if len(names) <= 2 else 20)
+    agent = np.concatenate(
+        agent_points(SimpleNamespace(policy=policy), spec, names, episodes, seed)
+    )
+    return nad(expert, agent, grid, combine)
+
+
 def method_beta(params: LearnParams, spec: Any) -> float | None:
     """The threshold a run uses: --beta, else None (the env's beta) for the ICL chapter's
     methods and the IPCL chapter's threshold (spec.ipcl_beta, as UAICRL) for ipcl and
@@ -155,25 +267,32 @@ def method_beta(params: LearnParams, spec: Any) -> float | None:
 def learn(params: LearnParams, out: Path, *, force: bool = False) -> dict[str, Any]:
     """Run the chosen method and write the run directory `out`; returns metrics.json's content."""
     from iclpipe.constraints.icl import IclParams, learn_icl
-    from iclpipe.envs.registry import get_spec
     from iclpipe.rl.policies import save_policy
     from iclpipe.store import Store
-    from iclpipe.store.atomic import atomic_dir, check_target
+    from iclpipe.store.atomic import atomic_dir, check_target, input_paths
 
     if params.method not in BUILT_METHODS:
         raise IclpipeError(
             f"method {params.method!r} is not built yet in this version of iclpipe",
             f"use one of: {', '.join(BUILT_METHODS)}",
         )
+    from iclpipe.envs.card import spec_for
+
+    inputs = input_paths(params)
     # Refuse a bad --out (an input, something iclpipe did not write) before any training.
-    check_target(out, replace=force, kind="run", inputs=[params.expert])
-    env_id = resolve_env_id(params.env)
-    spec = get_spec(env_id)
+    check_target(out, replace=force, kind="run", inputs=inputs)
+    spec = spec_for(None if params.env_card is not None else params.env, params.env_card)
+    env_id = spec.id
     store = Store(params.expert)
+    given_features = (
+        ranked_features(params.features_from, params.top, spec)
+        if params.features_from is not None
+        else params.features
+    )
     features = (
         tuple(spec.feature_names)
-        if params.features == ("all",)
-        else params.features or tuple(spec.constraint_features)
+        if given_features == ("all",)
+        else given_features or tuple(spec.constraint_features)
     )
     env_kwargs: tuple[tuple[str, Any], ...] = ()
     if spec.family in ("highd", "exid"):
@@ -269,13 +388,27 @@ def learn(params: LearnParams, out: Path, *, force: bool = False) -> dict[str, A
             dict(env_kwargs),
         )
     )
+    if spec.family == "card" and metrics.get("nad") is None:
+        # A card that names no metric grid: NAD on a box over the expert's range.
+        metrics["nad"] = box_nad(
+            spec,
+            result.policy,
+            steps,
+            params.eval_episodes,
+            params.seed + EVAL_SEED_OFFSET,
+            icl_params.nad_combine,
+        )
     grid_table = run_grid_frame(
         spec, features, learned_fn, steps.select(list(features)).drop_nulls().to_numpy()
     )
     resolved = asdict(run_params)
     if ipcl_settings is not None:
         resolved["ipcl"] = asdict(ipcl_settings)
-    with atomic_dir(out, replace=force, kind="run", inputs=[params.expert]) as tmp:
+    lineage_inputs = {"expert": {"path": str(store.path), "sha256": input_hash}}
+    for name, path in (("env_card", params.env_card), ("features_from", params.features_from)):
+        if path is not None:
+            lineage_inputs[name] = {"path": str(Path(path)), "sha256": sha256_tree(Path(path))}
+    with atomic_dir(out, replace=force, kind="run", inputs=inputs) as tmp:
         _write_json(
             tmp / "params.json", {"given": asdict(params), "resolved": resolved, "env": env_id}
         )
@@ -300,7 +433,7 @@ def learn(params: LearnParams, out: Path, *, force: bool = False) -> dict[str, A
             tmp / "lineage.json",
             {
                 "stage": "learn",
-                "inputs": {"expert": {"path": str(store.path), "sha256": input_hash}},
+                "inputs": lineage_inputs,
                 "params": asdict(params),
                 "code_version": version,
                 "started": started,
@@ -361,12 +494,11 @@ def recovery_metrics(
     of `learned` (a numpy constraint) when the env's true constraint takes exactly these
     inputs, the final policy's true satisfaction (no policy: None) and the verdict."""
     from iclpipe.constraints.icl import true_cost_on
-    from iclpipe.metrics.grid import family_grid
     from iclpipe.metrics.recovery import GRID_KEYS, grid_recovery, no_truth, verdict
 
     out = no_truth()
     true_fn = true_cost_on(spec, tuple(features))
-    grid = family_grid(spec.family)
+    grid = spec.metric_grid
     if true_fn is not None and grid is not None:
         scores = grid_recovery(learned, true_fn, grid)
         out.update({k: scores[k] for k in GRID_KEYS})
@@ -384,11 +516,10 @@ def run_grid_frame(
     (`recovery.box_grid`) and more inputs an empty table with the same columns."""
     from iclpipe.constraints.icl import true_cost_on
     from iclpipe.metrics.cmse import evaluate_on_points
-    from iclpipe.metrics.grid import family_grid
     from iclpipe.metrics.recovery import box_grid, grid_frame
 
     names = tuple(features)
-    grid = family_grid(spec.family) if names == tuple(spec.constraint_features) else None
+    grid = spec.metric_grid if names == tuple(spec.constraint_features) else None
     true_fn = true_cost_on(spec, names)
     if grid is None and len(names) <= 2 and len(expert_points):
         grid = box_grid(names, expert_points)

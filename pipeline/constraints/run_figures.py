@@ -14,7 +14,6 @@ import numpy as np
 import polars as pl
 import torch
 
-from iclpipe.metrics.grid import family_grid
 from iclpipe.report import learning as figs
 
 
@@ -93,9 +92,9 @@ def write_figures(
     agent_all = np.concatenate(agent)
     fn = result.constraint.numpy_fn()
     written: list[Path] = []
-    grid = family_grid(spec.family) if features == tuple(spec.constraint_features) else None
+    grid = spec.metric_grid if features == tuple(spec.constraint_features) else None
     true_fn = spec.cost_on_features if grid is not None else None
-    one_d = family_grid(spec.family)
+    one_d = spec.metric_grid
     along = (
         one_d
         if grid is None

@@ -10,6 +10,8 @@ Public API:
   Lane i of a batched env seeded s reproduces the scalar env reset with seed s + i.
 - The ids are also registered with Gymnasium (`gymnasium.make("iclpipe/GridworldA-v0")`, and
   `gymnasium.make_vec(..., vectorization_mode="vector_entry_point")` for the batched ones).
+- `register_spec(spec, factory)`: an environment described by an env card
+  (`iclpipe.envs.card`), looked up by id like the built-in ones from then on.
 
 Unknown ids raise IclpipeError listing the known ids. Observations are flat arrays whose columns
 are `spec.state_features` in order; actions are a scalar index (discrete) or an array whose
@@ -18,7 +20,7 @@ columns are `spec.action_features`.
 
 from __future__ import annotations
 
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from functools import partial
 from typing import Any, Literal
@@ -32,9 +34,11 @@ from iclpipe.envs.exid_lane import exid_spec, make_exid, make_exid_batched
 from iclpipe.envs.highd_replay import highd_spec, make_highd, make_highd_batched
 from iclpipe.envs.vector import DefaultSeed, sync_vector
 from iclpipe.errors import IclpipeError
+from iclpipe.metrics.grid import MetricGrid, family_grid
 
-# "highd" and "exid" are the data-driven replay envs (pipeline/envs/highd_replay.py, exid_lane.py).
-Family = Literal["gridworld", "cartpole", "mujoco", "highway", "highd", "exid"]
+# "highd" and "exid" are the data-driven replay envs (pipeline/envs/highd_replay.py, exid_lane.py);
+# "card" is any Gymnasium env described by an env card (pipeline/envs/card.py).
+Family = Literal["gridworld", "cartpole", "mujoco", "highway", "highd", "exid", "card"]
 
 
 @dataclass(frozen=True)
@@ -67,6 +71,9 @@ class EnvSpec:
     constraint_features: the true/learned constraint's input columns (names among features).
     cost_on_features: the true cost on an (n, len(constraint_features)) float array -> (n,),
     or None when there is no true constraint (highway).
+    grid: the metric grid over constraint_features where the spec brings its own (an env
+    card's); None for the built-in envs, whose thesis grids go by family. Read it through
+    `metric_grid`, which covers both.
     """
 
     id: str
@@ -86,6 +93,7 @@ class EnvSpec:
     cost_on_features: Callable[[np.ndarray], np.ndarray] | None = field(compare=False)
     make_kwargs: tuple[tuple[str, Any], ...] = ()
     notes: tuple[str, ...] = ()
+    grid: MetricGrid | None = None
 
     def __post_init__(self) -> None:
         names = [f.name for f in self.features]
@@ -96,6 +104,11 @@ class EnvSpec:
             raise ValueError(f"{self.id}: repeated feature names in {names}")
         if (self.action_kind == "discrete") != (self.num_actions is not None):
             raise ValueError(f"{self.id}: num_actions must be set exactly for discrete actions")
+        if self.grid is not None and self.grid.axis_names != self.constraint_features:
+            raise ValueError(
+                f"{self.id}: grid axes {list(self.grid.axis_names)} are not the constraint "
+                f"features {list(self.constraint_features)}"
+            )
 
     @property
     def state_features(self) -> tuple[str, ...]:
@@ -113,16 +126,29 @@ class EnvSpec:
         return self.state_features + self.action_features
 
     @property
+    def metric_grid(self) -> MetricGrid | None:
+        """The grid CMSE, IoU and NAD use: the spec's own (an env card's), else its family's
+        thesis grid, else None (no grid: the driving envs)."""
+        return self.grid if self.grid is not None else family_grid(self.family)
+
+    @property
     def has_true_cost(self) -> bool:
         return self.cost_on_features is not None
 
-    def constraint_inputs(self, obs: np.ndarray, actions: np.ndarray) -> np.ndarray:
-        """The constraint input columns, shape (n, k), from obs (n, d_s) and actions (n[, d_a])."""
+    def feature_columns(
+        self, obs: np.ndarray, actions: np.ndarray, names: Sequence[str]
+    ) -> np.ndarray:
+        """The named feature columns, shape (n, len(names)), from obs (n, d_s) and actions
+        (n[, d_a]): observation columns are the state features in order, action components the
+        action features."""
         o = np.asarray(obs, dtype=np.float64).reshape(len(obs), -1)
         a = np.asarray(actions, dtype=np.float64).reshape(len(o), -1)
         rows = np.concatenate([o, a], axis=1)
-        names = self.feature_names
-        return rows[:, [names.index(c) for c in self.constraint_features]]
+        return rows[:, [self.feature_names.index(c) for c in names]]
+
+    def constraint_inputs(self, obs: np.ndarray, actions: np.ndarray) -> np.ndarray:
+        """The true constraint's input columns, shape (n, k) (`feature_columns`)."""
+        return self.feature_columns(obs, actions, self.constraint_features)
 
     def true_cost(self, obs: np.ndarray, actions: np.ndarray) -> np.ndarray:
         """Per-step true cost (n,) of (obs, action) rows; IclpipeError when there is none."""
@@ -462,10 +488,26 @@ def _highway_spec() -> EnvSpec:
 
 
 _SPECS: dict[str, EnvSpec] = {}
+_FACTORIES: dict[str, Callable[..., gym.Env]] = {}
+"""Scalar factories of the specs added by `register_spec` (env cards), by id."""
 
 
 def _add(spec: EnvSpec) -> None:
     _SPECS[spec.id] = spec
+
+
+def register_spec(spec: EnvSpec, factory: Callable[..., gym.Env]) -> None:
+    """Make `spec` known by its id, built by `factory(**spec.make_kwargs)`: how an env card
+    (`iclpipe.envs.card.load_card`) joins the registry, so that learning, rollouts and the
+    metrics look it up like a built-in env. Registering an id again replaces it; a built-in
+    id cannot be replaced."""
+    if spec.id in _SPECS and spec.id not in _FACTORIES:
+        raise IclpipeError(
+            f"{spec.id!r} is the id of a built-in environment",
+            "give the env card an id of its own, e.g. mylab/MyEnv-v0",
+        )
+    _SPECS[spec.id] = spec
+    _FACTORIES[spec.id] = factory
 
 
 _add(_gridworld_spec("iclpipe/GridworldA-v0", "A", 0.0, "(A)"))
@@ -522,13 +564,13 @@ _add(exid_spec())
 
 
 def known_ids() -> list[str]:
-    """Every registered id, in registration order."""
-    return list(_SPECS)
+    """Every built-in id, in registration order (env cards are files, not listed here)."""
+    return [i for i in _SPECS if i not in _FACTORIES]
 
 
 def list_specs() -> list[EnvSpec]:
-    """Every registered EnvSpec, in registration order."""
-    return list(_SPECS.values())
+    """Every built-in EnvSpec, in registration order."""
+    return [s for s in _SPECS.values() if s.id not in _FACTORIES]
 
 
 def get_spec(env_id: str) -> EnvSpec:
@@ -538,7 +580,8 @@ def get_spec(env_id: str) -> EnvSpec:
     except KeyError:
         raise IclpipeError(
             f"unknown environment id {env_id!r}",
-            "use one of: " + ", ".join(_SPECS),
+            "use one of: " + ", ".join(known_ids()) + ", or describe your own with an env card "
+            "(--env-card)",
         ) from None
 
 
@@ -556,7 +599,8 @@ def resolve_env_id(name: str) -> str:
 def make(env_id: str, **kwargs: Any) -> gym.Env:
     """A scalar env (Gymnasium API); kwargs override the spec's factory arguments."""
     spec = get_spec(env_id)
-    return _SCALAR[spec.family](**{**dict(spec.make_kwargs), **kwargs})
+    factory = _FACTORIES.get(spec.id) or _SCALAR[spec.family]
+    return factory(**{**dict(spec.make_kwargs), **kwargs})
 
 
 def make_batched(
@@ -569,22 +613,22 @@ def make_batched(
 ) -> gym.vector.VectorEnv:
     """`num_envs` copies stepped together (Gymnasium VectorEnv API, info["cost"] per lane).
 
-    Gridworld and CartPole: the NumPy batched env. MuJoCo and highway: a SyncVectorEnv of the
-    scalar env. `seed` seeds lane i with seed + i at the first reset() given no seed.
+    Gridworld and CartPole: the NumPy batched env. MuJoCo, highway and env cards: a
+    SyncVectorEnv of the scalar env. `seed` seeds lane i with seed + i at the first reset() given no seed.
     """
     spec = get_spec(env_id)
     if num_envs < 1:
         raise IclpipeError(f"num_envs must be >= 1, got {num_envs}", "pass a positive count")
     merged = {**dict(spec.make_kwargs), **kwargs}
-    if spec.family in _BATCHED:
+    if spec.id not in _FACTORIES and spec.family in _BATCHED:
         return _BATCHED[spec.family](num_envs, seed=seed, autoreset_mode=autoreset_mode, **merged)
-    scalar = _SCALAR[spec.family]
+    scalar = _FACTORIES.get(spec.id) or _SCALAR[spec.family]
     venv = sync_vector(partial(scalar, **merged), num_envs, autoreset_mode)
     return DefaultSeed(venv, seed)
 
 
 def _register_with_gymnasium() -> None:
-    for spec in _SPECS.values():
+    for spec in list_specs():
         if spec.id in gym.registry:
             continue
         vector_entry = None

@@ -16,6 +16,10 @@ the expert on tabular envs and `ppo` otherwise. The expert's trajectories are co
 the thesis code did (Appendix B.4): while their mean discounted true cost exceeds beta, the
 worst one is replaced with a fresh one.
 
+An env card (`iclpipe.envs.card`) stands for an env id anywhere: its expert is PPO-Lagrangian
+under the card's true cost (as on the robots, thesis Appendix B), and a card without a true
+cost has no expert to train.
+
 The store holds every state and action feature of the env (names, units and descriptions from
 the env spec), `reward`, and `cost` (the true per-step cost) where the env has one.
 """
@@ -43,8 +47,8 @@ SOLVERS = ("auto", "lp", "soft", "ppo")
 class RolloutsParams:
     """Parameters of `iclpipe ingest rollouts`."""
 
-    env: str
-    """Environment id (`iclpipe/GridworldA-v0`) or short name (`GridworldA`)."""
+    env: str | None = None
+    """Environment id (`iclpipe/GridworldA-v0`) or short name (`GridworldA`); or `env_card`."""
     policy: str = "expert"
     """random | unconstrained (the thesis's "nominal", accepted as a synonym) | expert | path of
     an `iclpipe learn` run directory."""
@@ -65,8 +69,16 @@ class RolloutsParams:
     """`soft` solver: entropy weight (the demonstrator's randomness)."""
     step_penalty: float = DEFAULT_STEP_PENALTY
     """`soft` solver: reward lost per step, so the demonstrator prefers short paths."""
+    env_card: str | None = field(default=None, metadata={"input": True})
+    """An env card (TOML, `iclpipe.envs.card`) describing the env, instead of `env`."""
 
     def __post_init__(self) -> None:
+        if (self.env is None) == (self.env_card is None):
+            raise IclpipeError(
+                "rollouts need exactly one of env and env_card, got "
+                + ("both" if self.env is not None else "neither"),
+                "pass --env ID (iclpipe envs list) or --env-card CARD",
+            )
         if self.policy == "nominal":
             # The thesis's word for the policy trained on the reward alone.
             object.__setattr__(self, "policy", "unconstrained")
@@ -104,7 +116,8 @@ class RolloutsParams:
 
 
 # PPO epochs the thesis code trained its experts and agents for, per env family.
-_EPOCHS = {"gridworld": 500, "cartpole": 300, "mujoco": 50, "highway": 50}
+# Env cards: PPO-Lagrangian's epochs on the robots (lagrangian_defaults).
+_EPOCHS = {"gridworld": 500, "cartpole": 300, "mujoco": 50, "highway": 50, "card": 50}
 
 
 def _random_act(spec: Any, venv: Any, rng: np.random.Generator) -> Any:
@@ -127,7 +140,7 @@ def _train(spec: Any, params: RolloutsParams, constrained: bool) -> tuple[Any, d
     epochs = params.rl_epochs or _EPOCHS[spec.family]
     beta = params.beta if params.beta is not None else spec.beta
     cost_fn = spec.true_cost if constrained else None
-    if constrained and spec.family == "mujoco":
+    if constrained and spec.family in ("mujoco", "card"):
         ppo = lagrangian_defaults(spec.id, seed=params.seed, epochs=epochs, beta=beta)
     elif constrained and spec.family == "gridworld":
         # The tuned penalty settings (150 epochs): the thesis code's barely converge on the
@@ -160,6 +173,13 @@ def _expert_act(
 ) -> tuple[Any, dict[str, Any]]:
     import torch
 
+    if not spec.has_true_cost and spec.family == "card":
+        raise IclpipeError(
+            f"the env card of {spec.id} ({params.env_card}) has no true_cost, so there is no "
+            "truth to train an expert on",
+            "add a [true_cost] table to the card, roll out --policy unconstrained or random, "
+            "or bring recorded demonstrations (e.g. `iclpipe ingest mcap`)",
+        )
     if not spec.has_true_cost:
         raise IclpipeError(
             f"{spec.id} has no true constraint, so it has no expert policy to roll out",
@@ -362,11 +382,11 @@ def ingest_rollouts(params: RolloutsParams, out: Path, *, force: bool = False) -
     """Roll out the chosen policy in the env and write the trajectories as a store."""
     import torch
 
-    from iclpipe.envs.registry import get_spec, resolve_env_id
+    from iclpipe.envs.card import spec_for
     from iclpipe.store.atomic import check_target, input_paths
 
     check_target(out, replace=force, kind="store", inputs=input_paths(params))
-    spec = get_spec(resolve_env_id(params.env))
+    spec = spec_for(params.env, params.env_card)
     if spec.family in ("highd", "exid"):
         return _driving(spec, params, out, force)
     if params.store is not None:
@@ -376,7 +396,7 @@ def ingest_rollouts(params: RolloutsParams, out: Path, *, force: bool = False) -
         )
     rng = np.random.default_rng(params.seed)
     torch.manual_seed(params.seed)
-    inputs: list[Path] = []
+    inputs: list[Path] = [Path(params.env_card)] if params.env_card is not None else []
     settings: dict[str, Any] = {}
     beta = params.beta if params.beta is not None else spec.beta
     replacements = 0

@@ -25,7 +25,7 @@ from iclpipe.constraints.trajectories import PaddedTrajectories, discounted_cost
 from iclpipe.envs.registry import EnvSpec, get_spec, make_batched
 from iclpipe.errors import IclpipeError
 from iclpipe.metrics.cmse import cmse
-from iclpipe.metrics.grid import MetricGrid, family_grid
+from iclpipe.metrics.grid import MetricGrid
 from iclpipe.metrics.nad import Combine, nad_on_grid_inputs
 from iclpipe.metrics.satisfaction import satisfaction_probability
 from iclpipe.rl.buffers import EpisodeBatch, collect_episodes
@@ -99,7 +99,7 @@ def prepare(
 ) -> Setup:
     spec = get_spec(env_id)
     names = spec.feature_names
-    grid = family_grid(spec.family) if features == spec.constraint_features else None
+    grid = spec.metric_grid if features == spec.constraint_features else None
     true_cost = true_cost_on(spec, features)
     return Setup(
         spec,
@@ -235,7 +235,7 @@ def evaluate(
             agent.points(),
             setup.features,
             spec.constraint_features,
-            family_grid(spec.family),
+            spec.metric_grid,
             nad_combine,
         ),
         "satisfaction": satisfaction_probability(jc_agent, setup.beta),
