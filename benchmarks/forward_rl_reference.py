@@ -145,7 +145,7 @@ def main(argv: list[str] | None = None) -> int:
             step = dp_policy if params.rl_algorithm == "dp" else lp_policy
             policy, _, _ = step(spec, true_net, columns, beta)  # type: ignore[arg-type]
         else:
-            policy, _, _, _ = ppo_policy(
+            policy, _, _ = ppo_policy(
                 replace(params, seed=seed),
                 spec,
                 seed * 1000,

@@ -9,7 +9,7 @@ work alone; times exclude interpreter start-up and imports, and each is the best
 `--repeat` interleaved runs with a warm page cache. The load average is printed before and
 after: on a machine busier than its cores, times (not RSS) are noisy; run it under `nice`.
 
-    python benchmarks/ingest_highd.py [--cache DIR] [--recordings 10] [--vehicles 950]
+    python benchmarks/ingest_highd.py [--cache DIR] [--count 10] [--vehicles 950]
 
 The recordings (about 350k rows each) are generated once into the cache folder.
 """
@@ -114,7 +114,7 @@ def main() -> None:
     ap.add_argument(
         "--cache", type=Path, default=Path(tempfile.gettempdir()) / "iclpipe-bench-highd"
     )
-    ap.add_argument("--recordings", type=int, default=10)
+    ap.add_argument("--count", type=int, default=10, help="recordings to generate")
     ap.add_argument("--vehicles", type=int, default=950)
     ap.add_argument("--repeat", type=int, default=2)
     ap.add_argument("--child", choices=["read", "ingest"])
@@ -127,15 +127,15 @@ def main() -> None:
 
     from iclpipe.ingest.synthetic_highd import HighDSynthParams, synth_highd
 
-    data = args.cache / f"r{args.recordings}-v{args.vehicles}"
+    data = args.cache / f"r{args.count}-v{args.vehicles}"
     if not data.exists():
         t0 = time.perf_counter()
         synth_highd(
-            HighDSynthParams(recordings=args.recordings, vehicles=args.vehicles, seed=0), data
+            HighDSynthParams(recordings=args.count, vehicles=args.vehicles, seed=0), data
         )
         print(
-            f"generated {args.recordings} recordings in {time.perf_counter() - t0:.1f} s "
-            f"({(time.perf_counter() - t0) / args.recordings:.1f} s each) into {data}"
+            f"generated {args.count} recordings in {time.perf_counter() - t0:.1f} s "
+            f"({(time.perf_counter() - t0) / args.count:.1f} s each) into {data}"
         )
     sizes = {}
     rows = 0

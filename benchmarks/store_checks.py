@@ -1,7 +1,7 @@
 """What store checksums cost: the writer's hashing against ingest time, the fast check against
 `select-features` time, side by side in one run on 10 synthetic highD recordings.
 
-    python benchmarks/store_checks.py [--cache DIR] [--recordings 10] [--vehicles 300] [--repeat 15]
+    python benchmarks/store_checks.py [--cache DIR] [--count 10] [--vehicles 300] [--repeat 15]
 
 1. Ingest (`ingest highd --jobs 1`) with checksums (sha256 of every file as it is written,
    Parquet page CRCs) and without (the writer's private switch off). The sha256 of the written
@@ -91,18 +91,18 @@ def main() -> None:
     ap.add_argument(
         "--cache", type=Path, default=Path(tempfile.gettempdir()) / "iclpipe-bench-highd"
     )
-    ap.add_argument("--recordings", type=int, default=10)
+    ap.add_argument("--count", type=int, default=10, help="recordings to generate")
     ap.add_argument("--vehicles", type=int, default=300)
     ap.add_argument("--repeat", type=int, default=15)
     args = ap.parse_args()
 
-    data = args.cache / f"r{args.recordings}-v{args.vehicles}"
+    data = args.cache / f"r{args.count}-v{args.vehicles}"
     if not data.exists():
         t0 = time.perf_counter()
         synth_highd(
-            HighDSynthParams(recordings=args.recordings, vehicles=args.vehicles, seed=0), data
+            HighDSynthParams(recordings=args.count, vehicles=args.vehicles, seed=0), data
         )
-        print(f"generated {args.recordings} recordings in {time.perf_counter() - t0:.1f} s")
+        print(f"generated {args.count} recordings in {time.perf_counter() - t0:.1f} s")
     load_before = os.getloadavg()[0]
     with tempfile.TemporaryDirectory() as tmp:
         out = Path(tmp) / "store"

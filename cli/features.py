@@ -93,7 +93,7 @@ def select_features_cmd(
         str | None,
         typer.Option(
             "--features",
-            help="Comma-separated features to rank [default: every state and action feature both stores share].",
+            help="Comma-separated features to rank. \\[default: every state and action feature both stores share]",
         ),
     ] = None,
     method: Annotated[
@@ -136,33 +136,37 @@ def select_features_cmd(
     ] = False,
     env: Annotated[
         str | None,
-        typer.Option("--env", help="Environment the ICL rounds train in (with --with-icl)."),
+        typer.Option(
+            "--env",
+            help="Environment the ICL rounds train in. \\[default: none; --with-icl needs one]",
+        ),
     ] = None,
     max_features: Annotated[
         int | None,
         typer.Option(
-            "--max-features", help="Select at most K features (with ICL: run at most K rounds)."
+            "--max-features",
+            help="Select at most K features (with ICL: run at most K rounds). \\[default: no limit]",
         ),
     ] = None,
     until: Annotated[
         str | None,
         typer.Option(
             "--until",
-            help="With --with-icl: comma-separated features; stop the rounds once all of them are picked.",
+            help="With --with-icl: comma-separated features; stop the rounds once all of them are picked. \\[default: stop by the p-value rule only]",
         ),
     ] = None,
     env_store: Annotated[
         Path | None,
         typer.Option(
             "--env-store",
-            help="With --with-icl on a driving env: the highD/exiD store the env is built from [default: the one the expert store was driven in].",
+            help="With --with-icl on a driving env: the highD/exiD store the env is built from. \\[default: the one the expert store was driven in]",
         ),
     ] = None,
     full_order: Annotated[
         bool,
         typer.Option(
             "--full-order",
-            help="With --with-icl: keep running rounds after a p-value exceeds alpha [default: stop there; that round's scores order the rest].",
+            help="With --with-icl: keep running rounds after a p-value exceeds alpha (without it: stop there; that round's scores order the rest).",
         ),
     ] = False,
     seed: Annotated[
@@ -172,28 +176,28 @@ def select_features_cmd(
         int | None,
         typer.Option(
             "--icl-iterations",
-            help="With --with-icl: ICL iterations per round [default: the env family's thesis setting].",
+            help="With --with-icl: ICL iterations per round. \\[default: the env family's thesis setting]",
         ),
     ] = None,
     rl_epochs: Annotated[
         int | None,
         typer.Option(
             "--rl-epochs",
-            help="With --with-icl: PPO epochs per ICL iteration [default: the env family's thesis setting].",
+            help="With --with-icl: PPO epochs per ICL iteration. \\[default: the env family's thesis setting]",
         ),
     ] = None,
     icl_episodes: Annotated[
         int | None,
         typer.Option(
             "--icl-episodes",
-            help="With --with-icl: rollouts of each round's ICL agent [default: the nominal store's episode count].",
+            help="With --with-icl: rollouts of each round's ICL agent. \\[default: the nominal store's episode count]",
         ),
     ] = None,
     icl_mixture_trajectories: Annotated[
         int | None,
         typer.Option(
             "--icl-mixture-trajectories",
-            help="With --with-icl: mixture trajectories per adjustment step of each round's ICL [default: 50].",
+            help="With --with-icl: mixture trajectories per adjustment step of each round's ICL. \\[default: 50]",
         ),
     ] = None,
     json_out: Annotated[
@@ -207,7 +211,7 @@ def select_features_cmd(
         Path | None,
         typer.Option(
             "--out",
-            help="Folder to write ranking.json and ecdf.png into (must not exist unless --force).",
+            help="Folder to write ranking.json and ecdf.png into (must not exist unless --force). \\[default: write nothing, print the ranking only]",
         ),
     ] = None,
     force: Annotated[

@@ -1,11 +1,33 @@
-"""The Typer application and its command groups; command modules attach to these."""
+"""The Typer application and its command groups; command modules attach to these.
+
+Help conventions for every command: each option's help shows its default (`show_default` in
+the root context, which every command's context inherits), and a flag shows no type column (it
+takes no value: Typer's rich help would print `<bool>` there, for --help too).
+"""
 
 from __future__ import annotations
 
+from typing import Any
+
 import typer
+from typer.core import TyperOption
+
+# Typer has no setting for a flag's type column and builds each command's --help option
+# itself, so its one display method is wrapped here, once, for every option of every command.
+_display_type_rich = TyperOption.display_type_rich
+
+
+def _flag_without_type(self: TyperOption, ctx: Any) -> str | None:
+    if self.is_flag and self.metavar is None:
+        return None
+    return _display_type_rich(self, ctx)
+
+
+TyperOption.display_type_rich = _flag_without_type  # type: ignore[method-assign]
 
 app = typer.Typer(
     name="iclpipe",
+    context_settings={"show_default": True},
     help="Learn behavioural constraints from demonstrations: ingest trajectories, rank "
     "features, learn constraints, run cached pipelines.",
     no_args_is_help=True,

@@ -9,6 +9,7 @@ import typer
 
 from iclpipe.cli.console import err, print_json
 from iclpipe.cli.groups import ingest_app, synth_app
+from iclpipe.errors import IclpipeError
 
 # Not checked by click (readable=False): an unreadable folder gets the ingest's own two-part
 # message and exit code 1, like an unreadable file in it.
@@ -22,7 +23,7 @@ DataDir = Annotated[
 StoreOut = Annotated[Path, typer.Option("--out", help="Path of the trajectory store to write.")]
 Recordings = Annotated[
     str | None,
-    typer.Option("--recordings", help="Recording ids, e.g. 1,3-5 (default: all in DATA_DIR)."),
+    typer.Option("--recordings", help="Recording ids, e.g. 1,3-5. \\[default: all in DATA_DIR]"),
 ]
 Jobs = Annotated[int, typer.Option("--jobs", min=1, help="Recordings converted in parallel.")]
 Force = Annotated[bool, typer.Option("--force", help="Replace an existing store.")]
@@ -39,7 +40,13 @@ SynthOut = Annotated[
         "--out", help="Folder to write the recordings into (must not exist unless --force)."
     ),
 ]
-NRec = Annotated[int, typer.Option("--recordings", min=1, help="Number of recordings.")]
+Count = Annotated[int, typer.Option("--count", min=1, help="Number of recordings to write.")]
+# `--recordings` names recording ids in `iclpipe ingest`; synth's count had that name before
+# --count, and the old spelling still works (hidden, with a warning).
+OldCount = Annotated[
+    int | None,
+    typer.Option("--recordings", min=1, hidden=True, help="Deprecated spelling of --count."),
+]
 Seed = Annotated[int, typer.Option("--seed", help="Random seed (same seed, same files).")]
 TimeGap = Annotated[
     float, typer.Option("--time-gap", min=0.1, help="IDM desired time gap T of the drivers (s).")
@@ -106,7 +113,7 @@ def ingest_exid_cmd(
         Path | None,
         typer.Option(
             "--maps",
-            help="Folder of Lanelet2 maps <locationId>_*.osm (default: DATA_DIR/maps/lanelet2 or DATA_DIR/../maps/lanelet2).",
+            help="Folder of Lanelet2 maps <locationId>_*.osm. \\[default: DATA_DIR/maps/lanelet2 or DATA_DIR/../maps/lanelet2]",
         ),
     ] = None,
     recordings: Recordings = None,
@@ -130,6 +137,22 @@ def ingest_exid_cmd(
     _report("exid", out, info, json_out)
 
 
+def _count(count: int, old: int | None) -> int:
+    """--count, or the deprecated --recordings N given in its place."""
+    if old is None:
+        return count
+    if count not in (1, old):
+        raise IclpipeError(
+            f"--count {count} and the deprecated --recordings {old} disagree",
+            "pass the number of recordings once, as --count",
+        )
+    err.print(
+        "[yellow]warning:[/yellow] `iclpipe synth --recordings N` is deprecated: use "
+        "--count N (--recordings names recording ids in `iclpipe ingest`)"
+    )
+    return old
+
+
 def _synth_report(summary: dict[str, Any], json_out: bool) -> None:
     if json_out:
         print_json(summary)
@@ -144,7 +167,7 @@ def _synth_report(summary: dict[str, Any], json_out: bool) -> None:
 @synth_app.command("highd")
 def synth_highd_cmd(
     out: SynthOut,
-    recordings: NRec = 1,
+    count: Count = 1,
     vehicles: Annotated[
         int, typer.Option("--vehicles", min=1, help="Vehicles per recording.")
     ] = 60,
@@ -158,37 +181,54 @@ def synth_highd_cmd(
     ] = 1.0,
     car_speed: Annotated[
         tuple[float, float] | None,
-        typer.Option("--car-speed", help="Cars' desired speed: MEAN SD (m/s). Default 33 4."),
+        typer.Option(
+            "--car-speed",
+            metavar="MEAN SD",
+            help="Cars' desired speed: MEAN SD (m/s). \\[default: 33 4]",
+        ),
     ] = None,
     truck_speed: Annotated[
         tuple[float, float] | None,
-        typer.Option("--truck-speed", help="Trucks' desired speed: MEAN SD (m/s). Default 24 1.5."),
+        typer.Option(
+            "--truck-speed",
+            metavar="MEAN SD",
+            help="Trucks' desired speed: MEAN SD (m/s). \\[default: 24 1.5]",
+        ),
     ] = None,
     trucks_in_every_lane: Annotated[
         bool, typer.Option("--trucks-in-every-lane", help="Trucks enter every lane, like cars.")
     ] = False,
-    lane_changes: Annotated[
+    no_lane_changes: Annotated[
         bool,
         typer.Option(
-            "--lane-changes/--no-lane-changes",
-            help="--no-lane-changes: pure IDM platoons (nobody is cut in on).",
+            "--no-lane-changes", help="Pure IDM platoons: nobody changes lane or is cut in on."
         ),
-    ] = True,
+    ] = False,
     force: Force = False,
     json_out: JsonOut = False,
+    old_count: OldCount = None,
+    lane_changes: Annotated[
+        bool,
+        typer.Option("--lane-changes", hidden=True, help="Lane changes on (the default)."),
+    ] = False,
 ) -> None:
     """Write synthetic highD recordings (IDM/MOBIL traffic) in the exact official format."""
     from iclpipe.ingest.synthetic_highd import HighDSynthParams, synth_highd
 
+    if lane_changes and no_lane_changes:
+        raise IclpipeError(
+            "--lane-changes and --no-lane-changes contradict each other",
+            "pass --no-lane-changes for platoons without lane changes, or neither",
+        )
     params = HighDSynthParams(
-        recordings=recordings,
+        recordings=_count(count, old_count),
         vehicles=vehicles,
         seed=seed,
         time_gap=time_gap,
         first_recording=first_recording,
         flow=flow,
         trucks_in_every_lane=trucks_in_every_lane,
-        lane_changes=lane_changes,
+        lane_changes=not no_lane_changes,
         car_speed=car_speed or HighDSynthParams.car_speed,
         truck_speed=truck_speed or HighDSynthParams.truck_speed,
     )
@@ -198,7 +238,7 @@ def synth_highd_cmd(
 @synth_app.command("exid")
 def synth_exid_cmd(
     out: SynthOut,
-    recordings: NRec = 1,
+    count: Count = 1,
     vehicles: Annotated[
         int, typer.Option("--vehicles", min=1, help="Vehicles per recording.")
     ] = 40,
@@ -206,9 +246,12 @@ def synth_exid_cmd(
     time_gap: TimeGap = 1.5,
     force: Force = False,
     json_out: JsonOut = False,
+    old_count: OldCount = None,
 ) -> None:
     """Write synthetic exiD recordings and their Lanelet2 map (data/ and maps/lanelet2/)."""
     from iclpipe.ingest.synthetic_exid import ExiDSynthParams, synth_exid
 
-    params = ExiDSynthParams(recordings=recordings, vehicles=vehicles, seed=seed, time_gap=time_gap)
+    params = ExiDSynthParams(
+        recordings=_count(count, old_count), vehicles=vehicles, seed=seed, time_gap=time_gap
+    )
     _synth_report(synth_exid(params, out, force=force), json_out)

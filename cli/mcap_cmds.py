@@ -23,8 +23,8 @@ def ingest_mcap_cmd(
         typer.Option(
             "--mapping",
             help="TOML mapping: step topic, fields -> features, time, episode split "
-            "(see datasets/mcap-example-mapping.toml). Optional for files written by "
-            "`iclpipe export mcap`.",
+            "(see datasets/mcap-example-mapping.toml). \\[default: the mapping that "
+            "`iclpipe export mcap` records in its files; required for other files]",
         ),
     ] = None,
     force: Force = False,

@@ -15,8 +15,8 @@ from iclpipe.errors import IclpipeError
 PipelineArg = Annotated[
     Path | None,
     typer.Argument(
-        help="Pipeline file (TOML). Default: ./pipelines/quickstart.toml, else the bundled "
-        "quickstart run in this folder.",
+        help="Pipeline file (TOML). \\[default: ./pipelines/quickstart.toml, else the bundled "
+        "quickstart run in this folder]",
         show_default=False,
     ),
 ]
@@ -24,15 +24,15 @@ OutRoot = Annotated[
     Path | None,
     typer.Option(
         "--out-root",
-        help="Write step outputs under DIR/<pipeline>/ instead of <project>/.iclpipe/<pipeline>/.",
+        help="Write step outputs under DIR/<pipeline>/. \\[default: <project>/.iclpipe/<pipeline>/]",
     ),
 ]
 Project = Annotated[
     Path | None,
     typer.Option(
         "--project",
-        help="Project folder outputs must stay in (default: the folder above pipelines/, or "
-        "the pipeline file's folder).",
+        help="Project folder outputs must stay in. \\[default: the folder above pipelines/, or "
+        "the pipeline file's folder]",
     ),
 ]
 JsonOut = Annotated[bool, typer.Option("--json", help="Print one JSON object on stdout.")]
@@ -80,13 +80,15 @@ def run_cmd(
             "--jobs",
             "-j",
             min=1,
-            help="Steps (CPU cores) at once; local default 1, ray default the cluster's CPUs.",
+            help="Steps (CPU cores) at once. \\[default: 1 on local, the cluster's CPUs on ray]",
         ),
     ] = None,
     force: Annotated[
         list[str] | None,
         typer.Option(
-            "--force", help="Rerun STEP (a name: all its matrix cells; or an id). Repeatable."
+            "--force",
+            help="Rerun STEP (a name: all its matrix cells; or an id). Repeatable. "
+            "\\[default: none; steps whose cache key matches are skipped]",
         ),
     ] = None,
     dry_run: Annotated[

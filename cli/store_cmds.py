@@ -80,6 +80,33 @@ def info_cmd(
         err.print(f"  {key} = {value}")
 
 
+def _table_text(df: Any, rows: int, whole_strings: bool = False) -> str:
+    """A polars frame as its table, with every given column and no width limit (strings cut
+    at polars' default length unless whole_strings)."""
+    import polars as pl
+
+    with pl.Config(
+        tbl_cols=-1,
+        tbl_rows=rows,
+        tbl_width_chars=60_000,
+        tbl_hide_dataframe_shape=True,
+        fmt_str_lengths=10_000 if whole_strings else None,
+    ):
+        return str(df)
+
+
+def _leading_columns(df: Any, rows: int, width: int) -> list[str]:
+    """The longest run of leading columns whose table fits `width` characters (at least one)."""
+    keep: list[str] = []
+    for name in df.columns:
+        trial = [*keep, name]
+        text = _table_text(df.select(trial), rows)
+        if keep and max(len(line) for line in text.splitlines()) > width:
+            break
+        keep = trial
+    return keep
+
+
 @store_app.command("head")
 def head_cmd(
     store: StorePath,
@@ -87,19 +114,33 @@ def head_cmd(
     episodes: Annotated[
         bool, typer.Option("--episodes", help="Show episodes.parquet rows.")
     ] = False,
+    wide: Annotated[
+        bool,
+        typer.Option(
+            "--wide", help="Show every column, however wide (default: those that fit the terminal)."
+        ),
+    ] = False,
     json_out: Annotated[bool, typer.Option("--json", help="Print rows as JSON on stdout.")] = False,
 ) -> None:
-    """Show the first rows of the steps (or episodes) table."""
-    import polars as pl
+    """Show the first rows of the steps (or episodes) table.
 
+    The table keeps to the terminal's width: the leading columns that fit are shown and the
+    others named below it; --wide shows them all, --json prints every column's values.
+    """
     from iclpipe.store import Store
 
     df = Store(store).head(n, episodes=episodes)
     if json_out:
         print_json(df.to_dicts())
         return
-    with pl.Config(tbl_cols=-1, tbl_width_chars=200, tbl_rows=n):
-        err.print(str(df), markup=False, highlight=False)
+    shown = df.columns if wide else _leading_columns(df, n, err.width)
+    text = _table_text(df.select(shown), n, whole_strings=wide)
+    err.print(text, markup=False, highlight=False, soft_wrap=True)
+    summary = f"{df.height} row(s), {len(shown)} of {df.width} column(s)"
+    hidden = [c for c in df.columns if c not in shown]
+    if hidden:
+        summary += f"; not shown: {', '.join(hidden)} (--wide shows every column)"
+    err.print(summary, markup=False, highlight=False)
 
 
 @store_app.command("validate")

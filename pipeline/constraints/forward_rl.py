@@ -23,7 +23,13 @@ from iclpipe.constraints.network import ConstraintNet
 from iclpipe.envs.registry import EnvSpec
 from iclpipe.errors import IclpipeError
 from iclpipe.rl.policies import Policy, RolloutPolicy
-from iclpipe.rl.ppo import PPOParams, lagrangian_defaults, penalty_fast_defaults, train_ppo
+from iclpipe.rl.ppo import (
+    PPOParams,
+    epoch_summary,
+    lagrangian_defaults,
+    penalty_fast_defaults,
+    train_ppo,
+)
 
 if TYPE_CHECKING:
     from iclpipe.constraints.icl import IclParams
@@ -39,9 +45,10 @@ def ppo_policy(
     columns: list[int],
     cost_fn: Callable[[np.ndarray, np.ndarray], np.ndarray],
     ipcl: IpclSettings | None,
-) -> tuple[Policy, list[RolloutPolicy], float, float]:
+) -> tuple[Policy, list[RolloutPolicy], dict[str, float | None]]:
     """A fresh policy by constrained PPO under the current constraint (PCRL for IPCL), its
-    mixture snapshots, and the last epoch's mean learned cost and return."""
+    mixture snapshots, and the last epoch's summary (`rl.ppo.epoch_summary`: mean learned
+    cost and return, the update diagnostics, the PPO multiplier)."""
     assert p.rl_epochs is not None and p.snapshot_every is not None
     keep: dict[str, Any] = {"keep_best": p.keep_best, "keep_best_after": p.rl_epochs // 2}
     if p.rl_algorithm == "lagrangian":
@@ -101,7 +108,7 @@ def ppo_policy(
     snapshots: list[RolloutPolicy] = [s for _, s in rl.snapshots]
     if not rl.snapshots or rl.snapshots[-1][0] != p.rl_epochs:
         snapshots.append(rl.policy)  # the latest policy always joins (the "none" variant)
-    return rl.policy, snapshots, rl.history[-1]["mean_cost"], rl.history[-1]["mean_return"]
+    return rl.policy, snapshots, epoch_summary(rl.history[-1])
 
 
 def _learned_cmdp(spec: EnvSpec, constraint: ConstraintNet, columns: list[int]) -> Any:

@@ -634,19 +634,23 @@ def _learn(
         t0 = time.perf_counter()
         # --- constrained RL: a fresh policy under the current constraint ---
         rl_seed = p.seed * 1000 + iteration
+        rl_final: dict[str, float | None]
         if p.rl_algorithm == "lp":
             policy, rl_cost, rl_return = lp_policy(spec, constraint, columns, learning_beta)
             snapshots = [policy]
+            rl_final = {"rl_final_mean_cost": rl_cost, "rl_final_mean_return": rl_return}
         elif p.rl_algorithm == "dp":
             policy, rl_cost, rl_return = dp_policy(spec, constraint, columns, learning_beta)
             snapshots = [policy]
+            rl_final = {"rl_final_mean_cost": rl_cost, "rl_final_mean_return": rl_return}
         elif p.rl_algorithm == "soft":
             policy, rl_cost, rl_return = soft_policy_under(
                 spec, constraint, columns, learning_beta, p.soft_temperature, p.soft_step_penalty
             )
             snapshots = [policy]
+            rl_final = {"rl_final_mean_cost": rl_cost, "rl_final_mean_return": rl_return}
         else:
-            policy, snapshots, rl_cost, rl_return = ppo_policy(
+            policy, snapshots, rl_final = ppo_policy(
                 p, spec, rl_seed, learning_beta, gamma, constraint, columns, cost_fn, ipcl
             )
         weights = [mixture.add(s, rollout(s, p.mixture_trajectories, rng)) for s in snapshots]
@@ -725,8 +729,7 @@ def _learn(
                 "adjust_loss_first": losses[0],
                 "adjust_loss_last": losses[-1],
                 "multiplier": multiplier,
-                "rl_final_mean_cost": rl_cost,
-                "rl_final_mean_return": rl_return,
+                **rl_final,
                 "seconds": time.perf_counter() - t0,
             }
         )

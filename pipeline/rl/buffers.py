@@ -17,6 +17,8 @@ from dataclasses import dataclass
 import numpy as np
 from gymnasium.vector import AutoresetMode, VectorEnv
 
+from iclpipe.rl.advantages import returns_to_go
+
 ActFn = Callable[[np.ndarray, np.ndarray], np.ndarray]
 """A rollout policy: (obs (n, obs_dim), step index t (n,)) -> actions (n,) or (n, act_dim)."""
 
@@ -67,13 +69,7 @@ class EpisodeBatch:
 
     def to_go(self, per_step: np.ndarray, gamma: float) -> np.ndarray:
         """Discounted sum from each step to the episode end, G_t, shape (E, T) (0 on padding)."""
-        x = np.where(self.mask, per_step, 0.0).astype(np.float64)
-        out = np.zeros_like(x)
-        acc = np.zeros(x.shape[0])
-        for t in range(x.shape[1] - 1, -1, -1):
-            acc = x[:, t] + gamma * acc
-            out[:, t] = acc
-        return np.where(self.mask, out, 0.0)
+        return returns_to_go(per_step, self.mask, gamma)
 
     def per_step_cost(self, cost_fn: Callable[[np.ndarray, np.ndarray], np.ndarray]) -> np.ndarray:
         """cost_fn on every real (obs, action) row, scattered back to (E, T) (0 on padding)."""

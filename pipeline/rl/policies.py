@@ -56,7 +56,10 @@ def obs_scaling(space: gym.Space) -> tuple[np.ndarray, np.ndarray]:
     raise ValueError(f"unsupported observation space {space}")
 
 
-class _Base(nn.Module):
+class ObsNet(nn.Module):
+    """A network on scaled observations: holds the affine map (obs - shift) / scale (identity
+    when not given) and the MLP's shape; subclasses add `net`."""
+
     kind = "base"
     obs_shift: torch.Tensor
     obs_scale: torch.Tensor
@@ -66,13 +69,15 @@ class _Base(nn.Module):
         obs_dim: int,
         hidden: Sequence[int],
         activation: str,
-        shift: np.ndarray,
-        scale: np.ndarray,
+        shift: np.ndarray | None = None,
+        scale: np.ndarray | None = None,
     ) -> None:
         super().__init__()
         self.obs_dim = obs_dim
         self.hidden = tuple(int(h) for h in hidden)
         self.activation = activation
+        shift = np.zeros(obs_dim) if shift is None else shift
+        scale = np.ones(obs_dim) if scale is None else scale
         self.register_buffer("obs_shift", torch.as_tensor(shift, dtype=torch.float32))
         self.register_buffer("obs_scale", torch.as_tensor(scale, dtype=torch.float32))
 
@@ -92,7 +97,7 @@ class _Base(nn.Module):
         }
 
 
-class CategoricalPolicy(_Base):
+class CategoricalPolicy(ObsNet):
     """pi(a|s) = softmax(MLP(s)) over `num_actions` actions."""
 
     kind = "categorical"
@@ -106,13 +111,7 @@ class CategoricalPolicy(_Base):
         shift: np.ndarray | None = None,
         scale: np.ndarray | None = None,
     ) -> None:
-        super().__init__(
-            obs_dim,
-            hidden,
-            activation,
-            np.zeros(obs_dim) if shift is None else shift,
-            np.ones(obs_dim) if scale is None else scale,
-        )
+        super().__init__(obs_dim, hidden, activation, shift, scale)
         self.num_actions = num_actions
         self.net = mlp([obs_dim, *self.hidden, num_actions], activation)
 
@@ -155,7 +154,7 @@ class CategoricalPolicy(_Base):
         return act
 
 
-class GaussianPolicy(_Base):
+class GaussianPolicy(ObsNet):
     """pi(a|s) = N(MLP(s), diag(exp(log_std))^2), log_std a learned state-independent vector."""
 
     kind = "gaussian"
@@ -174,13 +173,7 @@ class GaussianPolicy(_Base):
         action_low: np.ndarray | None = None,
         action_high: np.ndarray | None = None,
     ) -> None:
-        super().__init__(
-            obs_dim,
-            hidden,
-            activation,
-            np.zeros(obs_dim) if shift is None else shift,
-            np.ones(obs_dim) if scale is None else scale,
-        )
+        super().__init__(obs_dim, hidden, activation, shift, scale)
         self.act_dim = act_dim
         self.net = mlp([obs_dim, *self.hidden, act_dim], activation)
         self.log_std = nn.Parameter(torch.full((act_dim,), float(init_log_std)))
@@ -282,7 +275,7 @@ RolloutPolicy = CategoricalPolicy | GaussianPolicy | TabularPolicy
 """Anything with act_fn: PPO's networks or the exact LP's table (ICL's gridworld agents)."""
 
 
-class ValueNet(_Base):
+class ValueNet(ObsNet):
     """V(s): MLP obs -> hidden -> 1."""
 
     kind = "value"
@@ -295,13 +288,7 @@ class ValueNet(_Base):
         shift: np.ndarray | None = None,
         scale: np.ndarray | None = None,
     ) -> None:
-        super().__init__(
-            obs_dim,
-            hidden,
-            activation,
-            np.zeros(obs_dim) if shift is None else shift,
-            np.ones(obs_dim) if scale is None else scale,
-        )
+        super().__init__(obs_dim, hidden, activation, shift, scale)
         self.net = mlp([obs_dim, *self.hidden, 1], activation)
 
     def forward(self, obs: Any) -> torch.Tensor:

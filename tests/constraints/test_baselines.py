@@ -16,7 +16,6 @@ import torch
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from iclpipe.constraints.baselines.distributional import gae
 from iclpipe.constraints.baselines.gail import GailParams, learn_gail
 from iclpipe.constraints.baselines.icrl import (
     IcrlParams,
@@ -37,7 +36,7 @@ from iclpipe.constraints.baselines.uaicrl import NOTE_NO_FLOW, UaicrlParams, lea
 from iclpipe.constraints.network import ConstraintNet
 from iclpipe.envs.registry import make_batched
 from iclpipe.errors import IclpipeError
-from iclpipe.rl.buffers import EpisodeBatch, collect_episodes
+from iclpipe.rl.buffers import collect_episodes
 from iclpipe.rl.lp import cmdp_for_env, solve_lp
 from iclpipe.rl.ppo import EpochHooks, PPOParams, train_ppo
 
@@ -181,30 +180,6 @@ def test_value_at_risk_interpolates_sorted_atoms() -> None:
     assert float(value_at_risk(atoms, 0.95)) == pytest.approx(3.0)
     with pytest.raises(ValueError):
         value_at_risk(atoms, 1.0)
-
-
-def _batch(truncated: bool) -> EpisodeBatch:
-    mask = np.array([[True, True]])
-    return EpisodeBatch(
-        obs=np.zeros((1, 2, 1)),
-        actions=np.zeros((1, 2), dtype=np.int64),
-        rewards=np.zeros((1, 2)),
-        costs=np.zeros((1, 2)),
-        terminated=np.array([[False, not truncated]]),
-        truncated=np.array([[False, truncated]]),
-        mask=mask,
-        lengths=np.array([2]),
-        final_obs=np.zeros((1, 1)),
-        has_cost=True,
-    )
-
-
-def test_gae_bootstraps_only_cut_episodes() -> None:
-    c, v = np.ones((1, 2)), np.zeros((1, 2))
-    ended = gae(c, v, np.array([2.0]), _batch(truncated=False), 0.5, 1.0)
-    assert ended.tolist() == [[1.5, 1.0]]
-    cut = gae(c, v, np.array([2.0]), _batch(truncated=True), 0.5, 1.0)
-    assert cut.tolist() == [[2.0, 2.0]]
 
 
 def test_backward_update_moves_cost_and_stops_on_kl() -> None:

@@ -260,7 +260,7 @@ def test_driving_env_rollouts_need_and_use_the_recorded_store(
     tmp_path: Path, capsys: pytest.CaptureFixture[str]
 ) -> None:
     raw, store = tmp_path / "raw", tmp_path / "highd"
-    assert run(["synth", "highd", "--out", str(raw), "--recordings", "1", "--vehicles", "12"]) == 0
+    assert run(["synth", "highd", "--out", str(raw), "--count", "1", "--vehicles", "12"]) == 0
     assert run(["ingest", "highd", str(raw), "--out", str(store)]) == 0
     out = tmp_path / "replay"
     args = ["ingest", "rollouts", "--env", "HighDCarFollowing", "--episodes", "2"]

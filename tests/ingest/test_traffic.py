@@ -65,7 +65,7 @@ def test_synth_commands(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> N
                 "highd",
                 "--out",
                 str(out),
-                "--recordings",
+                "--count",
                 "2",
                 "--vehicles",
                 "5",

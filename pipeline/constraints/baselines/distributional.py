@@ -14,6 +14,9 @@ P(Jc <= beta) >= delta, the probabilistic constraint of the thesis's chapter 5:
 
 `DistributionalPPO` keeps its networks, optimizer, multiplier and env lanes between
 `train(epochs, cost_fn)` calls, so an outer learner continues one policy across iterations.
+GAE, the normalisation and the clipped surrogate are the main PPO's (`iclpipe.rl.advantages`,
+`iclpipe.rl.updates`), and each epoch's record carries the same diagnostics (approx_kl,
+clip_fraction, entropy, explained_variance of V).
 """
 
 from __future__ import annotations
@@ -24,15 +27,14 @@ from typing import Any, Literal
 
 import numpy as np
 import torch
-from torch import nn
 
 from iclpipe.constraints.baselines.losses import quantile_huber_loss, value_at_risk
 from iclpipe.envs.registry import get_spec, make_batched
+from iclpipe.rl.advantages import explained_variance, gae, normalize
 from iclpipe.rl.buffers import EpisodeBatch, collect_episodes
-from iclpipe.rl.policies import ValueNet, mlp, obs_scaling
-from iclpipe.rl.ppo import JointStep, PPOParams, make_policy
-
-CostFn = Callable[[np.ndarray, np.ndarray], np.ndarray]
+from iclpipe.rl.policies import ObsNet, ValueNet, mlp, obs_scaling
+from iclpipe.rl.ppo import CostFn, PPOParams, make_policy
+from iclpipe.rl.updates import JointStep, UpdateStats, clipped_surrogate, epoch_minibatches
 
 
 @dataclass(frozen=True)
@@ -77,11 +79,10 @@ class DistributionalParams:
             raise ValueError(f"gae_lambda must lie in [0, 1], got {self.gae_lambda}")
 
 
-class QuantileCritic(nn.Module):
+class QuantileCritic(ObsNet):
     """Z_c(s): MLP obs -> hidden -> n_quantiles atoms of the discounted cost-to-go."""
 
-    obs_shift: torch.Tensor
-    obs_scale: torch.Tensor
+    kind = "quantile"
 
     def __init__(
         self,
@@ -92,45 +93,11 @@ class QuantileCritic(nn.Module):
         shift: np.ndarray,
         scale: np.ndarray,
     ) -> None:
-        super().__init__()
-        self.obs_dim = obs_dim
-        self.register_buffer("obs_shift", torch.as_tensor(shift, dtype=torch.float32))
-        self.register_buffer("obs_scale", torch.as_tensor(scale, dtype=torch.float32))
-        self.net = mlp([obs_dim, *hidden, n_quantiles], activation)
+        super().__init__(obs_dim, hidden, activation, shift, scale)
+        self.net = mlp([obs_dim, *self.hidden, n_quantiles], activation)
 
     def forward(self, obs: np.ndarray | torch.Tensor) -> torch.Tensor:
-        o = obs if torch.is_tensor(obs) else torch.from_numpy(np.asarray(obs, dtype=np.float32))
-        o = o.to(torch.float32).reshape(-1, self.obs_dim)
-        return self.net((o - self.obs_shift) / self.obs_scale)
-
-
-def gae(
-    per_step: np.ndarray,
-    v: np.ndarray,
-    v_final: np.ndarray,
-    batch: EpisodeBatch,
-    gamma: float,
-    lam: float,
-) -> np.ndarray:
-    """GAE(lambda) advantages (E, T) of per-step signals given V on every step and on the
-    final obs; episodes cut by the horizon bootstrap from V(final obs), ended ones from 0."""
-    e, t_max = batch.mask.shape
-    adv = np.zeros((e, t_max))
-    last = np.zeros(e)
-    for t in range(t_max - 1, -1, -1):
-        live = batch.mask[:, t]
-        ends_here = live & ((t == t_max - 1) | ~batch.mask[:, min(t + 1, t_max - 1)])
-        v_next = np.where(
-            ends_here, np.where(batch.truncated[:, t], v_final, 0.0), v[:, min(t + 1, t_max - 1)]
-        )
-        delta = per_step[:, t] + gamma * v_next - v[:, t]
-        last = np.where(live, delta + gamma * lam * np.where(ends_here, 0.0, last), 0.0)
-        adv[:, t] = last
-    return adv
-
-
-def _normalized(x: torch.Tensor) -> torch.Tensor:
-    return (x - x.mean()) / (x.std() + 1e-8) if len(x) > 1 else x - x.mean()
+        return self.net(self.prep(obs))
 
 
 class DistributionalPPO:
@@ -205,14 +172,14 @@ class DistributionalPPO:
             target_atoms = self._td_atoms(batch, costs, atoms, atoms_final)
         # Multiplier first, on the critic's VaR of the start states' discounted cost.
         self.multiplier = max(0.0, self.multiplier + p.multiplier_lr * (var_start - p.beta))
-        adv_r = gae(batch.rewards, v, v_final, batch, self.gamma, p.gae_lambda)
-        adv_c = gae(costs, v_c, v_c_final, batch, self.gamma, p.gae_lambda)
+        adv_r = gae(batch.rewards, v, v_final, mask, batch.truncated, self.gamma, p.gae_lambda)
+        adv_c = gae(costs, v_c, v_c_final, mask, batch.truncated, self.gamma, p.gae_lambda)
         a_r = torch.as_tensor(adv_r[mask], dtype=torch.float32)
         a_c = torch.as_tensor(adv_c[mask], dtype=torch.float32)
         lam = self.multiplier
-        adv_all = (_normalized(a_r) - lam * (a_c - a_c.mean())) / (1.0 + lam)
+        adv_all = (normalize(a_r) - lam * (a_c - a_c.mean())) / (1.0 + lam)
         target_v = torch.as_tensor((adv_r + v)[mask], dtype=torch.float32)
-        self._update(obs, actions, logp_old, adv_all, target_v, target_atoms)
+        stats = self._update(obs, actions, logp_old, adv_all, target_v, target_atoms)
         self.epochs_done += 1
         return {
             "epoch": float(self.epochs_done),
@@ -223,6 +190,8 @@ class DistributionalPPO:
             "satisfaction_rate": float((jc <= p.beta).mean()),
             "multiplier": float(lam),
             "steps": float(mask.sum()),
+            **stats,
+            "explained_variance": explained_variance(v[mask], (adv_r + v)[mask]),
         }
 
     def _collect(self) -> EpisodeBatch:
@@ -265,20 +234,26 @@ class DistributionalPPO:
         adv: torch.Tensor,
         target_v: torch.Tensor,
         target_atoms: torch.Tensor,
-    ) -> None:
+    ) -> dict[str, float]:
+        """`update_epochs` passes of PPO (policy), MSE (V) and QR (Z_c) minibatch steps; returns
+        the update's diagnostics (`iclpipe.rl.updates.UpdateStats`)."""
         p = self.p
         n = len(obs)
         obs_t = torch.from_numpy(np.asarray(obs, dtype=np.float32).reshape(n, -1))
-        for _ in range(p.update_epochs):
-            order = self.rng.permutation(n)
-            for start in range(0, n, p.minibatch_size):
-                idx = order[start : start + p.minibatch_size]
-                logp, entropy = self.policy.log_prob_entropy(obs[idx], actions[idx])
-                ratio = torch.exp(logp - logp_old[idx])
-                a = adv[idx]
-                surrogate = torch.min(ratio * a, torch.clamp(ratio, 1 - p.clip, 1 + p.clip) * a)
-                pi_loss = -surrogate.mean() - p.entropy_coef * entropy.mean()
-                o = obs_t[idx]
-                v_loss = ((self.value(o) - target_v[idx]) ** 2).mean()
-                z_loss = quantile_huber_loss(self.critic(o), target_atoms[idx], p.kappa)
-                self.step(pi_loss + p.value_coef * (v_loss + z_loss))
+        stats = UpdateStats(p.clip)
+        for idx in epoch_minibatches(self.rng, n, p.update_epochs, p.minibatch_size):
+            pi_loss = clipped_surrogate(
+                self.policy,
+                obs[idx],
+                actions[idx],
+                logp_old[idx],
+                adv[idx],
+                p.clip,
+                p.entropy_coef,
+                stats,
+            )
+            o = obs_t[idx]
+            v_loss = ((self.value(o) - target_v[idx]) ** 2).mean()
+            z_loss = quantile_huber_loss(self.critic(o), target_atoms[idx], p.kappa)
+            self.step(pi_loss + p.value_coef * (v_loss + z_loss))
+        return stats.summary()

@@ -54,7 +54,7 @@ from iclpipe.errors import IclpipeError
 from iclpipe.metrics.nad import Combine
 from iclpipe.rl.buffers import EpisodeBatch
 from iclpipe.rl.policies import Policy
-from iclpipe.rl.ppo import EpochHooks, train_ppo
+from iclpipe.rl.ppo import EpochHooks, epoch_summary, train_ppo
 from iclpipe.rl.threads import single_threaded
 
 # ICRL iterations per env family (Table B.3: 200 gridworld/cartpole, 40 highD, 125 MuJoCo,
@@ -302,7 +302,8 @@ def _learn(p: IcrlParams, expert_steps: pl.DataFrame) -> BaselineResult:
     for record in history:
         forward = rl.history[int(record["epochs"]) - 1]
         record["multiplier"] = forward["multiplier"]
-        record["rl_final_mean_cost"] = forward["mean_cost"]
-        record["rl_final_mean_return"] = forward["mean_return"]
+        record.update(
+            {k: v for k, v in epoch_summary(forward).items() if k != "rl_final_multiplier"}
+        )
     metrics = final_metrics("icrl", setup, p.seed, history, started, None, p.budget)
     return BaselineResult(p, constraint, rl.policy, history, metrics)

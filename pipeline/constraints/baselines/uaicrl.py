@@ -48,6 +48,7 @@ from iclpipe.constraints.baselines.icrl import (
 from iclpipe.envs.registry import get_spec
 from iclpipe.errors import IclpipeError
 from iclpipe.metrics.nad import Combine
+from iclpipe.rl.ppo import epoch_summary
 from iclpipe.rl.threads import single_threaded
 
 NOTE_NO_FLOW = (
@@ -242,8 +243,9 @@ def _learn(p: UaicrlParams, expert_steps: pl.DataFrame) -> BaselineResult:
                     "multiplier": rl[-1]["multiplier"],
                     "rl_final_critic_var": rl[-1]["critic_var"],
                     "rl_final_empirical_var": rl[-1]["empirical_var"],
-                    "rl_final_mean_cost": rl[-1]["mean_cost"],
-                    "rl_final_mean_return": rl[-1]["mean_return"],
+                    **{
+                        k: v for k, v in epoch_summary(rl[-1]).items() if k != "rl_final_multiplier"
+                    },
                     "seconds": time.perf_counter() - t0,
                 }
             )
