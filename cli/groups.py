@@ -36,7 +36,8 @@ app = typer.Typer(
     rich_markup_mode="rich",
 )
 ingest_app = typer.Typer(
-    help="Convert highD/exiD recordings, simulated rollouts or MCAP logs into a trajectory store.",
+    help="Convert highD/exiD recordings, simulated rollouts, MCAP logs or Minari datasets into a "
+    "trajectory store.",
     no_args_is_help=True,
 )
 store_app = typer.Typer(help="Inspect and validate trajectory stores.", no_args_is_help=True)
@@ -44,8 +45,12 @@ synth_app = typer.Typer(
     help="Write synthetic recordings in the exact highD/exiD file formats (for tests and demos).",
     no_args_is_help=True,
 )
-export_app = typer.Typer(help="Export a trajectory store to other formats.", no_args_is_help=True)
-envs_app = typer.Typer(help="List the registered environments.", no_args_is_help=True)
+export_app = typer.Typer(
+    help="Export trajectory stores and learned constraints to other formats.", no_args_is_help=True
+)
+envs_app = typer.Typer(
+    help="List the built-in environments and check env cards of your own.", no_args_is_help=True
+)
 
 app.add_typer(ingest_app, name="ingest")
 app.add_typer(store_app, name="store")

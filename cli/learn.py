@@ -134,7 +134,12 @@ def learn_cmd(
     ] = None,
     seed: Annotated[int, typer.Option("--seed", help="Random seed.")] = 1,
     rl_epochs: Annotated[
-        int | None, typer.Option("--rl-epochs", min=1, help="Constrained-RL epochs per iteration.")
+        int | None,
+        typer.Option(
+            "--rl-epochs",
+            min=1,
+            help="Constrained-RL epochs per iteration (default: the env family's setting).",
+        ),
     ] = None,
     mixture: Annotated[
         str, typer.Option("--mixture", help="flow | uniform | none (Appendix A.1).")
@@ -144,7 +149,11 @@ def learn_cmd(
     ] = "penalty",
     adjust_steps: Annotated[
         int | None,
-        typer.Option("--adjust-steps", min=1, help="Adjustment outer and inner steps (N x N)."),
+        typer.Option(
+            "--adjust-steps",
+            min=1,
+            help="Adjustment outer and inner steps (N x N; default: the env family's setting).",
+        ),
     ] = None,
     nad_tolerance: Annotated[
         float, typer.Option("--nad-tolerance", help="Stop once NAD <= this (negative: never).")
@@ -179,7 +188,8 @@ def learn_cmd(
         typer.Option(
             "--expert-episodes",
             min=1,
-            help="Driving envs: learn from at most this many of the store's usable egos.",
+            help="Driving envs: learn from at most this many of the store's usable egos "
+            "(default: all of them).",
         ),
     ] = None,
     force: Annotated[
@@ -241,17 +251,22 @@ def learn_cmd(
         err.print(f"run directory: {out}  (figures in {out / 'figures'})")
 
 
-@app.command("evaluate")
+@app.command(
+    "evaluate",
+    # One string per paragraph: the rich help keeps a docstring's line breaks.
+    help="Show a run's metrics and whether the constraint was recovered.\n\n"
+    "CMSE beside the trivial constraints' scores, unsafe-set IoU, NAD, and satisfaction under "
+    "the learned and the true constraint. A run made before the recovery metrics were "
+    "recorded gets them recomputed from its constraint.safetensors and policy.safetensors "
+    "(the run directory is not changed).",
+)
 def evaluate_cmd(
     run: Annotated[Path, typer.Argument(help="A run directory written by `iclpipe learn`.")],
     json_out: Annotated[
         bool, typer.Option("--json", help="Print the metrics as JSON on stdout.")
     ] = False,
 ) -> None:
-    """Show a run's metrics (CMSE and how it compares with trivial constraints, unsafe-set IoU,
-    NAD, satisfaction under the learned and the true constraint) and whether the constraint
-    was recovered. A run made before the recovery metrics were recorded gets them recomputed
-    from its constraint.safetensors and policy.safetensors (the run directory is not changed)."""
+    """Print a run's metrics.json with its recovery verdict (the help above says what)."""
     from iclpipe.constraints.learn_stage import recovery_of_run
 
     path = run / "metrics.json"
