@@ -63,6 +63,28 @@ def _print_metrics(metrics: dict[str, Any]) -> None:
     err.print(f"verdict: {verdict_text(metrics)}")
 
 
+def iteration_line(record: dict[str, Any]) -> str:
+    """One ICL/IPCL iteration as a progress line: the metrics against the truth (where there
+    is one), then the forward step's last PPO epoch (return, cost, approx KL, clip fraction,
+    entropy, explained variance) where it ran PPO, so a collapsing policy shows."""
+
+    def num(key: str, fmt: str = ".3g") -> str:
+        value = record.get(key)
+        return "-" if value is None else format(value, fmt)
+
+    line = (
+        f"iteration {record['iteration']}: cmse {num('cmse')} nad {num('nad')} "
+        f"sat {num('satisfaction', '.2f')}"
+    )
+    if "rl_final_entropy" in record:
+        line += (
+            f" | rl ret {num('rl_final_mean_return')} cost {num('rl_final_mean_cost')} "
+            f"kl {num('rl_final_approx_kl', '.1e')} clip {num('rl_final_clip_fraction', '.2f')} "
+            f"ent {num('rl_final_entropy')} ev {num('rl_final_explained_variance', '.2f')}"
+        )
+    return f"{line} ({record['seconds']:.0f} s)"
+
+
 @app.command("learn")
 def learn_cmd(
     expert: Annotated[Path, typer.Option("--expert", help="Expert trajectory store.")],
@@ -240,7 +262,12 @@ def learn_cmd(
     )
     where = env if env_card is None else f"the env of card {env_card}"
     err.print(f"learning with {method} on {where} (seed {seed}) ...")
-    metrics = learn(params, out, force=force)
+    metrics = learn(
+        params,
+        out,
+        force=force,
+        on_iteration=lambda r: err.print(iteration_line(r), soft_wrap=True),
+    )
     if json_out:
         from iclpipe.metrics.recovery import verdict_text
 

@@ -23,6 +23,7 @@ from __future__ import annotations
 
 import json
 import time
+from collections.abc import Callable
 from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 from types import SimpleNamespace
@@ -264,8 +265,16 @@ def method_beta(params: LearnParams, spec: Any) -> float | None:
     return params.beta
 
 
-def learn(params: LearnParams, out: Path, *, force: bool = False) -> dict[str, Any]:
-    """Run the chosen method and write the run directory `out`; returns metrics.json's content."""
+def learn(
+    params: LearnParams,
+    out: Path,
+    *,
+    force: bool = False,
+    on_iteration: Callable[[dict[str, Any]], None] | None = None,
+) -> dict[str, Any]:
+    """Run the chosen method and write the run directory `out`; returns metrics.json's content.
+    `on_iteration` receives each ICL/IPCL iteration's history record as it is made (progress;
+    the baselines report at the end only)."""
     from iclpipe.constraints.icl import IclParams, learn_icl
     from iclpipe.rl.policies import save_policy
     from iclpipe.store import Store
@@ -360,9 +369,9 @@ def learn(params: LearnParams, out: Path, *, force: bool = False) -> dict[str, A
     elif params.method == "ipcl":
         from iclpipe.constraints.ipcl import learn_ipcl
 
-        result = learn_ipcl(icl_params, steps, ipcl_settings)
+        result = learn_ipcl(icl_params, steps, ipcl_settings, on_iteration=on_iteration)
     else:
-        result = learn_icl(icl_params, steps)
+        result = learn_icl(icl_params, steps, on_iteration=on_iteration)
     wall = time.perf_counter() - t0
     metrics = dict(result.metrics)
     metrics["wall_seconds"] = round(wall, 3)
