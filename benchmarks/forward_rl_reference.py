@@ -36,7 +36,11 @@ ROOT = Path(__file__).resolve().parents[1]
 from iclpipe.constraints import icl as icl_module  # noqa: E402
 from iclpipe.constraints.forward_rl import dp_policy, lp_policy, ppo_policy  # noqa: E402
 from iclpipe.constraints.ipcl import IpclSettings  # noqa: E402
-from iclpipe.constraints.trajectories import PaddedTrajectories, discounted_costs  # noqa: E402
+from iclpipe.constraints.trajectories import (  # noqa: E402
+    PaddedTrajectories,
+    batch_inputs,
+    discounted_costs,
+)
 from iclpipe.envs.registry import EnvSpec, get_spec, make_batched  # noqa: E402
 from iclpipe.metrics.nad import nad  # noqa: E402
 from iclpipe.metrics.satisfaction import satisfaction_probability  # noqa: E402
@@ -167,7 +171,7 @@ def main(argv: list[str] | None = None) -> int:
             )
         finally:
             venv.close()
-        agent = icl_module.batch_inputs(batch, columns)
+        agent = batch_inputs(batch, columns)
         jc = batch.discounted_sum(batch.per_step_cost(spec.true_cost), spec.discount)
         score = nad(expert.points(), agent.points(), spec.metric_grid, combine)  # type: ignore[arg-type]
         sat = satisfaction_probability(jc, beta)

@@ -46,16 +46,15 @@ from iclpipe.constraints.mixture import WEIGHTINGS, PolicyMixture, Weighting
 from iclpipe.constraints.network import ConstraintNet
 from iclpipe.constraints.trajectories import (
     PaddedTrajectories,
+    batch_inputs,
     discounted_costs,
     mixture_costs,
 )
-from iclpipe.envs.registry import EnvSpec, get_spec, make_batched
+from iclpipe.envs.registry import EnvSpec, get_spec
 from iclpipe.errors import IclpipeError
-from iclpipe.metrics.cmse import cmse
+from iclpipe.metrics.evaluate import evaluate, fresh_episodes
 from iclpipe.metrics.grid import MetricGrid
-from iclpipe.metrics.nad import Combine, nad_on_grid_inputs
-from iclpipe.metrics.satisfaction import satisfaction_probability
-from iclpipe.rl.buffers import EpisodeBatch, collect_episodes
+from iclpipe.metrics.nad import Combine
 from iclpipe.rl.policies import RolloutPolicy
 from iclpipe.rl.ppo import DRIVING_PPO
 from iclpipe.rl.soft_vi import DEFAULT_STEP_PENALTY, DEFAULT_TEMPERATURE
@@ -451,17 +450,6 @@ def column_index(spec: EnvSpec, features: tuple[str, ...]) -> list[int]:
     return [names.index(f) for f in features]
 
 
-def batch_inputs(batch: EpisodeBatch, columns: list[int]) -> PaddedTrajectories:
-    """Constraint inputs (E, T, k) of an episode batch: obs then action columns."""
-    e, t = batch.mask.shape
-    acts = batch.actions.reshape(e, t, -1).astype(np.float64)
-    rows = np.concatenate([batch.obs.reshape(e, t, -1).astype(np.float64), acts], axis=2)
-    inputs = np.where(batch.mask[:, :, None], rows[:, :, columns], 0.0).astype(np.float32)
-    return PaddedTrajectories(
-        torch.from_numpy(inputs), torch.as_tensor(batch.lengths, dtype=torch.int64)
-    )
-
-
 def expert_trajectories(
     steps: pl.DataFrame, features: tuple[str, ...], env_id: str
 ) -> PaddedTrajectories:
@@ -517,18 +505,7 @@ def _rollout_fn(
 ) -> Callable[[RolloutPolicy, int, np.random.Generator], PaddedTrajectories]:
     def rollout(policy: RolloutPolicy, count: int, rng: np.random.Generator) -> PaddedTrajectories:
         seed = int(rng.integers(0, 2**31 - 1))
-        venv = make_batched(spec.id, count, seed=seed, autoreset_mode="Disabled", **env_kwargs)
-        try:
-            batch = collect_episodes(
-                venv,
-                policy.act_fn(torch.Generator().manual_seed(seed)),
-                count,
-                spec.horizon,
-                seed=seed,
-            )
-        finally:
-            venv.close()
-        return batch_inputs(batch, columns)
+        return batch_inputs(fresh_episodes(spec, policy, count, seed, env_kwargs), columns)
 
     return rollout
 
@@ -708,19 +685,21 @@ def _learn(
                 losses.append(float(loss.detach()))
 
         # --- evaluation of this iteration's policy under the adjusted constraint ---
-        record = _evaluate(
+        record = evaluate(
+            spec,
             policy,
             constraint,
             expert,
-            spec,
+            features,
             columns,
-            env_kwargs,
-            grid,
-            true_cost,
             beta,
             gamma,
-            p,
-            rng,
+            grid,
+            true_cost,
+            p.eval_episodes,
+            int(rng.integers(0, 2**31 - 1)),
+            env_kwargs,
+            p.nad_combine,
         )
         record.update(
             {
@@ -769,60 +748,3 @@ def _method_name(p: IclParams) -> str:
     if p.adjustment != "penalty":
         name += f"+{p.adjustment}"
     return name
-
-
-def _evaluate(
-    policy: RolloutPolicy,
-    constraint: ConstraintNet,
-    expert: PaddedTrajectories,
-    spec: EnvSpec,
-    columns: list[int],
-    env_kwargs: dict[str, Any],
-    grid: MetricGrid | None,
-    true_cost: Callable[[np.ndarray], np.ndarray] | None,
-    beta: float,
-    gamma: float,
-    p: IclParams,
-    rng: np.random.Generator,
-) -> dict[str, Any]:
-    """CMSE, NAD, satisfaction (agent and expert, under the learned constraint, original beta),
-    and the agent's mean true discounted cost and return."""
-    seed = int(rng.integers(0, 2**31 - 1))
-    venv = make_batched(
-        spec.id, p.eval_episodes, seed=seed, autoreset_mode="Disabled", **env_kwargs
-    )
-    try:
-        batch = collect_episodes(
-            venv,
-            policy.act_fn(torch.Generator().manual_seed(seed)),
-            p.eval_episodes,
-            spec.horizon,
-            seed=seed,
-        )
-    finally:
-        venv.close()
-    agent = batch_inputs(batch, columns)
-    with torch.no_grad():
-        jc_agent = discounted_costs(constraint, agent, gamma).double().numpy()
-        jc_expert = discounted_costs(constraint, expert, gamma).double().numpy()
-    mean_true = None
-    if spec.has_true_cost:
-        mean_true = float(batch.discounted_sum(batch.per_step_cost(spec.true_cost), gamma).mean())
-    return {
-        "cmse": cmse(constraint.numpy_fn(), true_cost, grid)
-        if grid is not None and true_cost is not None
-        else None,
-        "nad": nad_on_grid_inputs(
-            expert.points(),
-            agent.points(),
-            p.input_features,
-            spec.constraint_features,
-            spec.metric_grid,
-            p.nad_combine,
-        ),
-        "satisfaction": satisfaction_probability(jc_agent, beta),
-        "expert_satisfaction": satisfaction_probability(jc_expert, beta),
-        "mean_learned_cost": float(jc_agent.mean()),
-        "mean_true_cost": mean_true,
-        "mean_return": float(batch.discounted_sum(batch.rewards, gamma).mean()),
-    }

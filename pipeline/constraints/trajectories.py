@@ -9,9 +9,13 @@ from __future__ import annotations
 
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 import numpy as np
 import torch
+
+if TYPE_CHECKING:
+    from iclpipe.rl.buffers import EpisodeBatch
 
 
 @dataclass(frozen=True)
@@ -96,6 +100,17 @@ class PaddedTrajectories:
             torch.nn.functional.pad(p.inputs, (0, 0, 0, horizon - p.inputs.shape[1])) for p in parts
         ]
         return PaddedTrajectories(torch.cat(padded), torch.cat([p.lengths for p in parts]))
+
+
+def batch_inputs(batch: EpisodeBatch, columns: list[int]) -> PaddedTrajectories:
+    """Constraint inputs (E, T, k) of an episode batch: obs then action columns."""
+    e, t = batch.mask.shape
+    acts = batch.actions.reshape(e, t, -1).astype(np.float64)
+    rows = np.concatenate([batch.obs.reshape(e, t, -1).astype(np.float64), acts], axis=2)
+    inputs = np.where(batch.mask[:, :, None], rows[:, :, columns], 0.0).astype(np.float32)
+    return PaddedTrajectories(
+        torch.from_numpy(inputs), torch.as_tensor(batch.lengths, dtype=torch.int64)
+    )
 
 
 def step_costs(

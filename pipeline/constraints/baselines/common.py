@@ -21,14 +21,12 @@ import torch
 
 from iclpipe.constraints.icl import expert_trajectories, true_cost_on
 from iclpipe.constraints.network import ConstraintNet
-from iclpipe.constraints.trajectories import PaddedTrajectories, discounted_costs
-from iclpipe.envs.registry import EnvSpec, get_spec, make_batched
+from iclpipe.constraints.trajectories import PaddedTrajectories
+from iclpipe.envs.registry import EnvSpec, get_spec
 from iclpipe.errors import IclpipeError
-from iclpipe.metrics.cmse import cmse
+from iclpipe.metrics.evaluate import evaluate as evaluate_policy
 from iclpipe.metrics.grid import MetricGrid
-from iclpipe.metrics.nad import Combine, nad_on_grid_inputs
-from iclpipe.metrics.satisfaction import satisfaction_probability
-from iclpipe.rl.buffers import EpisodeBatch, collect_episodes
+from iclpipe.metrics.nad import Combine
 from iclpipe.rl.policies import Policy
 from iclpipe.rl.ppo import PPOParams
 
@@ -161,17 +159,6 @@ def cost_fn_of(
     return cost
 
 
-def batch_inputs(batch: EpisodeBatch, columns: list[int]) -> PaddedTrajectories:
-    """Constraint inputs (E, T, k) of an episode batch: obs then action columns."""
-    e, t = batch.mask.shape
-    acts = batch.actions.reshape(e, t, -1).astype(np.float64)
-    rows = np.concatenate([batch.obs.reshape(e, t, -1).astype(np.float64), acts], axis=2)
-    inputs = np.where(batch.mask[:, :, None], rows[:, :, columns], 0.0).astype(np.float32)
-    return PaddedTrajectories(
-        torch.from_numpy(inputs), torch.as_tensor(batch.lengths, dtype=torch.int64)
-    )
-
-
 def new_constraint(setup: Setup, seed: int, hidden: tuple[int, ...] = (64, 64)) -> ConstraintNet:
     """Inputs scaled to [-1, 1] over the metric grid's box where the thesis has one, else over
     the expert's range (as ICL does), so the same seed gives every method the same start."""
@@ -190,19 +177,6 @@ def new_constraint(setup: Setup, seed: int, hidden: tuple[int, ...] = (64, 64)) 
     )
 
 
-def rollout(
-    spec: EnvSpec, policy: Policy, count: int, seed: int, env_kwargs: dict[str, Any]
-) -> EpisodeBatch:
-    """`count` fresh episodes of `policy`, all randomness from `seed`."""
-    venv = make_batched(spec.id, count, seed=seed, autoreset_mode="Disabled", **env_kwargs)
-    try:
-        return collect_episodes(
-            venv, policy.act_fn(torch.Generator().manual_seed(seed)), count, spec.horizon, seed=seed
-        )
-    finally:
-        venv.close()
-
-
 def evaluate(
     setup: Setup,
     policy: Policy,
@@ -212,38 +186,24 @@ def evaluate(
     env_kwargs: dict[str, Any],
     nad_combine: Combine = "sum",
 ) -> dict[str, Any]:
-    """CMSE, NAD, satisfaction (agent, expert; learned constraint, original beta), mean
-    learned and true discounted cost and mean discounted return of `episodes` fresh episodes."""
-    spec = setup.spec
-    batch = rollout(spec, policy, episodes, seed, env_kwargs)
-    agent = batch_inputs(batch, setup.columns)
-    with torch.no_grad():
-        jc_agent = discounted_costs(constraint, agent, setup.gamma).double().numpy()
-        jc_expert = discounted_costs(constraint, setup.expert, setup.gamma).double().numpy()
-    mean_true = None
-    if spec.has_true_cost:
-        mean_true = float(
-            batch.discounted_sum(batch.per_step_cost(spec.true_cost), setup.gamma).mean()
-        )
-    grid, true_cost = setup.grid, setup.true_cost
-    return {
-        "cmse": cmse(constraint.numpy_fn(), true_cost, grid)
-        if grid is not None and true_cost is not None
-        else None,
-        "nad": nad_on_grid_inputs(
-            setup.expert.points(),
-            agent.points(),
-            setup.features,
-            spec.constraint_features,
-            spec.metric_grid,
-            nad_combine,
-        ),
-        "satisfaction": satisfaction_probability(jc_agent, setup.beta),
-        "expert_satisfaction": satisfaction_probability(jc_expert, setup.beta),
-        "mean_learned_cost": float(jc_agent.mean()),
-        "mean_true_cost": mean_true,
-        "mean_return": float(batch.discounted_sum(batch.rewards, setup.gamma).mean()),
-    }
+    """`iclpipe.metrics.evaluate.evaluate` (the evaluation ICL and IPCL use) on this setup's
+    env, expert, inputs, beta, grid and truth."""
+    return evaluate_policy(
+        setup.spec,
+        policy,
+        constraint,
+        setup.expert,
+        setup.features,
+        setup.columns,
+        setup.beta,
+        setup.gamma,
+        setup.grid,
+        setup.true_cost,
+        episodes,
+        seed,
+        env_kwargs,
+        nad_combine,
+    )
 
 
 def should_evaluate(iteration: int, iterations: int, every: int) -> bool:

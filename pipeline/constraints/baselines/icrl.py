@@ -34,7 +34,6 @@ from iclpipe.constraints.baselines.common import (
     BaselineResult,
     Setup,
     baseline_ppo,
-    batch_inputs,
     check_features,
     check_positive,
     cost_fn_of,
@@ -43,14 +42,14 @@ from iclpipe.constraints.baselines.common import (
     final_metrics,
     new_constraint,
     prepare,
-    rollout,
     should_evaluate,
 )
 from iclpipe.constraints.baselines.losses import icrl_backward_loss, icrl_importance_weights
 from iclpipe.constraints.network import ConstraintNet
-from iclpipe.constraints.trajectories import PaddedTrajectories
+from iclpipe.constraints.trajectories import PaddedTrajectories, batch_inputs
 from iclpipe.envs.registry import get_spec
 from iclpipe.errors import IclpipeError
+from iclpipe.metrics.evaluate import fresh_episodes
 from iclpipe.metrics.nad import Combine
 from iclpipe.rl.buffers import EpisodeBatch
 from iclpipe.rl.policies import Policy
@@ -229,7 +228,7 @@ def nominal_samples(
     """Agent samples for a backward step: `batch`'s episodes, or `count` fresh episodes of
     `policy` when count > 0."""
     if count > 0:
-        batch = rollout(setup.spec, policy, count, int(rng.integers(0, 2**31 - 1)), env_kwargs)
+        batch = fresh_episodes(setup.spec, policy, count, int(rng.integers(0, 2**31 - 1)), env_kwargs)
     return Samples.of(batch_inputs(batch, setup.columns))
 
 
