@@ -130,9 +130,7 @@ def main() -> None:
     data = args.cache / f"r{args.count}-v{args.vehicles}"
     if not data.exists():
         t0 = time.perf_counter()
-        synth_highd(
-            HighDSynthParams(recordings=args.count, vehicles=args.vehicles, seed=0), data
-        )
+        synth_highd(HighDSynthParams(recordings=args.count, vehicles=args.vehicles, seed=0), data)
         print(
             f"generated {args.count} recordings in {time.perf_counter() - t0:.1f} s "
             f"({(time.perf_counter() - t0) / args.count:.1f} s each) into {data}"

@@ -99,9 +99,7 @@ def main() -> None:
     data = args.cache / f"r{args.count}-v{args.vehicles}"
     if not data.exists():
         t0 = time.perf_counter()
-        synth_highd(
-            HighDSynthParams(recordings=args.count, vehicles=args.vehicles, seed=0), data
-        )
+        synth_highd(HighDSynthParams(recordings=args.count, vehicles=args.vehicles, seed=0), data)
         print(f"generated {args.count} recordings in {time.perf_counter() - t0:.1f} s")
     load_before = os.getloadavg()[0]
     with tempfile.TemporaryDirectory() as tmp:
