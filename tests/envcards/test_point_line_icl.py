@@ -7,12 +7,15 @@ import json
 from pathlib import Path
 
 import numpy as np
+import onnxruntime
 import polars as pl
 import pytest
 from envcard_files import write_card
 from point_line import FORBIDDEN_FROM
 
 from iclpipe.cli.app import run
+from iclpipe.envs.registry import make
+from iclpipe.wrappers import LearnedCost
 
 TOLERANCE = 0.35
 """How far (in x, m) the learned cost's 0.5 crossing may lie from the true boundary x = 1. ICL
@@ -60,3 +63,22 @@ def test_icl_learns_the_forbidden_region(
     metrics = json.loads((out / "metrics.json").read_text())
     assert metrics["cmse"] is not None and metrics["cmse"] < metrics["cmse_zero"]
     assert metrics["nad"] is not None and metrics["satisfaction"] is not None
+
+    # The same run outside iclpipe: its ONNX export (checked by onnxruntime on the card's grid
+    # as it is written) and the Gymnasium wrapper in the card's env give the same costs.
+    model = tmp_path / "constraint.onnx"
+    assert run(["export", "constraint", str(out), "--out", str(model), "--json"]) == 0
+    summary = json.loads(capsys.readouterr().out)
+    assert summary["inputs"] == ["x"] and float(summary["max_abs_diff"]) < 1e-6
+    env = LearnedCost(make(metrics["env"]), out)
+    obs, _ = env.reset(seed=4)
+    xs_seen, costs = [], []
+    for action in (2,) * 20:
+        xs_seen.append(float(obs[0]))
+        obs, _, terminated, truncated, info = env.step(action)
+        costs.append(info["cost"])
+        assert not (terminated or truncated)
+    session = onnxruntime.InferenceSession(str(model), providers=["CPUExecutionProvider"])
+    onnx_cost = session.run(["cost"], {"x": np.array(xs_seen, dtype=np.float32)})[0]
+    np.testing.assert_allclose(onnx_cost, np.array(costs), rtol=0, atol=1e-6)
+    assert max(costs) >= 0.5 > min(costs)  # the walk right enters the learned unsafe set
