@@ -228,7 +228,9 @@ def nominal_samples(
     """Agent samples for a backward step: `batch`'s episodes, or `count` fresh episodes of
     `policy` when count > 0."""
     if count > 0:
-        batch = fresh_episodes(setup.spec, policy, count, int(rng.integers(0, 2**31 - 1)), env_kwargs)
+        batch = fresh_episodes(
+            setup.spec, policy, count, int(rng.integers(0, 2**31 - 1)), env_kwargs
+        )
     return Samples.of(batch_inputs(batch, setup.columns))
 
 
