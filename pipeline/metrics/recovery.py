@@ -125,6 +125,13 @@ def verdict_text(metrics: dict[str, Any]) -> str:
     if state is None:
         return "no recovery metrics in this run (`iclpipe evaluate RUN` computes them)"
     if state == NO_TRUTH:
+        if metrics.get("true_satisfaction") is not None:
+            # The env has a true cost (the agent was scored under it), on other inputs.
+            inputs = ", ".join(metrics.get("features") or ())
+            return (
+                f"not compared: the true constraint takes other inputs than the learned one "
+                f"({inputs}); learn on the env's constraint features for CMSE and IoU"
+            )
         return "no true constraint to compare with"
     skill, iou = metrics.get("cmse_skill"), metrics.get("iou")
     if state == RECOVERED:

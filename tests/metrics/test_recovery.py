@@ -108,6 +108,13 @@ def test_verdict_in_words() -> None:
         "0.0816 for the all-zero constraint), IoU 0.00"
     )
     assert verdict_text(no_truth()) == "no true constraint to compare with"
+    # An env with a true cost (its agent was scored under it) but a constraint learned on other
+    # inputs: the truth exists, it is just not on these inputs.
+    other = {**no_truth(), "true_satisfaction": 0.58, "features": ["x", "x_dot"]}
+    assert verdict_text(other) == (
+        "not compared: the true constraint takes other inputs than the learned one (x, x_dot); "
+        "learn on the env's constraint features for CMSE and IoU"
+    )
     assert "evaluate" in verdict_text({})
 
 
