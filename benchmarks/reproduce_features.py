@@ -888,8 +888,8 @@ TABLE_NOTES["6.10"] = [
 for _table in ("6.9", "6.10"):
     TABLE_NOTES[_table] = [
         *TABLE_NOTES.get(_table, []),
-        "Seeds and variants marked not run did not fit this session's share of the "
-        "project's 2-core machine,",
+        "Seeds and variants marked not run did not fit the CPU time the records "
+        "were made with on the project's 2-core machine,",
         "shared with other jobs: each seed needs a PPO-Lagrangian expert and a PPO nominal "
         "agent (their wall",
         "time is in the stores' line) and, with ICL, one ICL run per pick until x is picked.",
@@ -902,13 +902,13 @@ NOT_RUN: dict[str, str] = {
     "drivers, so agreement or disagreement with the thesis on them says only whether the "
     "pipeline runs, not whether the thesis's claim holds. That run (synthetic recordings, "
     "the replayed drivers and a PPO nominal agent per seed, and an ICL run per round with "
-    "ICL) was not made in this session: its CPU time went to the held-out seeds of Tables "
+    "ICL) has not been made: the CPU time went to the held-out seeds of Tables "
     "6.4, 6.5 and 6.2 and to Table 6.10",
     "6.9": "Ant: a store pair (PPO-Lagrangian expert and PPO nominal) and the ICL rounds "
-    "until x is picked take hours per seed on this project's shared 2-core machine; not run "
-    "in this session, which spent its time on the claims of Tables 6.4, 6.5 and 6.2",
+    "until x is picked take hours per seed on this project's shared 2-core machine; not run: "
+    "the CPU time went to the claims of Tables 6.4, 6.5 and 6.2",
     "6.10": "HalfCheetah: as for Ant (a store pair and ICL rounds per seed, hours on the "
-    "shared 2-core machine); not run in this session",
+    "shared 2-core machine); not run",
 }
 NOTES_END: list[str] = []
 
