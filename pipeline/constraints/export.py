@@ -33,8 +33,8 @@ from iclpipe.constraints.use import LearnedConstraint, load_constraint
 from iclpipe.errors import IclpipeError, from_os_error
 from iclpipe.provenance import code_version, sha256_file
 from iclpipe.store.atomic import (
+    check_export_target,
     check_inputs,
-    describe,
     input_paths,
     remove_path,
     remove_stale,
@@ -205,18 +205,7 @@ def export_constraint(
     if target.is_dir() and not target.is_symlink():
         raise IclpipeError(f"{target} is a folder", "give the path of the .onnx file to write")
     check_inputs(target, input_paths(params))
-    if target.exists() or target.is_symlink():
-        if not force:
-            raise IclpipeError(
-                f"{target} already exists",
-                "pass --force to replace it, or choose another output path",
-            )
-        if target.is_symlink() or not is_export(target):
-            raise IclpipeError(
-                f"{target} holds {describe(target)}; --force replaces only an ONNX constraint "
-                "exported by iclpipe, so nothing was changed",
-                "move or delete it yourself if it may go, or choose another output path",
-            )
+    check_export_target(target, force, is_export, "an ONNX constraint")
     constraint = load_constraint(params.run)
     model_bytes = onnx_model(constraint).SerializeToString()
     points, where = check_points(constraint)

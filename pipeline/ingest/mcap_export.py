@@ -27,8 +27,8 @@ import polars as pl
 from iclpipe.errors import IclpipeError
 from iclpipe.provenance import code_version, sha256_file
 from iclpipe.store.atomic import (
+    check_export_target,
     check_inputs,
-    describe,
     input_paths,
     remove_path,
     remove_stale,
@@ -225,18 +225,7 @@ def export_mcap(params: McapExportParams, out: Path, *, force: bool = False) -> 
     if target.is_dir() and not target.is_symlink():
         raise IclpipeError(f"{target} is a folder", "give the path of the .mcap file to write")
     check_inputs(target, input_paths(params))
-    if target.exists() or target.is_symlink():
-        if not force:
-            raise IclpipeError(
-                f"{target} already exists",
-                "pass --force to replace it, or choose another output path",
-            )
-        if target.is_symlink() or not is_export(target):
-            raise IclpipeError(
-                f"{target} holds {describe(target)}; --force replaces only an MCAP file "
-                "exported by iclpipe, so nothing was changed",
-                "move or delete it yourself if it may go, or choose another output path",
-            )
+    check_export_target(target, force, is_export, "an MCAP file")
     store = Store(params.store)
     target.parent.mkdir(parents=True, exist_ok=True)
     remove_stale(target)

@@ -46,8 +46,8 @@ import polars as pl
 from iclpipe.errors import IclpipeError, from_os_error
 from iclpipe.provenance import code_version, file_records
 from iclpipe.store.atomic import (
+    check_export_target,
     check_inputs,
-    describe,
     remove_path,
     remove_stale,
     temp_sibling,
@@ -612,18 +612,14 @@ def export_minari(params: MinariExportParams, *, force: bool = False) -> dict[st
     root = Path(params.out_root).expanduser() if params.out_root else datasets_root()
     target = (root / params.dataset_id).absolute()
     check_inputs(target, [params.store])
-    if target.exists() or target.is_symlink():
-        if not force:
-            raise IclpipeError(
-                f"the Minari dataset {target} already exists",
-                "pass --force to replace it, or choose another --dataset-id",
-            )
-        if target.is_symlink() or not is_export(target):
-            raise IclpipeError(
-                f"{target} holds {describe(target)}; --force replaces only a Minari dataset "
-                "exported by iclpipe, so nothing was changed",
-                "move or delete it yourself if it may go, or choose another --dataset-id",
-            )
+    check_export_target(
+        target,
+        force,
+        is_export,
+        "a Minari dataset",
+        name=f"the Minari dataset {target}",
+        other="another --dataset-id",
+    )
     store = Store(params.store)
     layout = _store_layout(store.info, store.path)
     buffers, summary = _export_buffers(store, layout)

@@ -24,7 +24,7 @@ import os
 import re
 import secrets
 import shutil
-from collections.abc import Iterable, Iterator
+from collections.abc import Callable, Iterable, Iterator
 from pathlib import Path
 from typing import Any
 
@@ -233,6 +233,33 @@ def is_empty_dir(path: Path) -> bool:
             return not any(entries)
     except OSError:
         return False
+
+
+def check_export_target(
+    target: Path,
+    force: bool,
+    is_export: Callable[[Path], bool],
+    kind: str,
+    *,
+    name: str | None = None,
+    other: str = "another output path",
+) -> None:
+    """Refuse to replace an existing `target` unless `force` is given and it is `kind` (e.g.
+    "an MCAP file") that iclpipe exported (`is_export`): the one rule of every export
+    command. `name` words the target in the first message; `other` says what else to choose."""
+    if not (target.exists() or target.is_symlink()):
+        return
+    if not force:
+        raise IclpipeError(
+            f"{name or target} already exists",
+            f"pass --force to replace it, or choose {other}",
+        )
+    if target.is_symlink() or not is_export(target):
+        raise IclpipeError(
+            f"{target} holds {describe(target)}; --force replaces only {kind} "
+            "exported by iclpipe, so nothing was changed",
+            f"move or delete it yourself if it may go, or choose {other}",
+        )
 
 
 def describe(path: Path) -> str:
