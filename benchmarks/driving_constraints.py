@@ -39,6 +39,10 @@ from __future__ import annotations
 
 import argparse
 import json
+import platform
+import resource
+import shlex
+import sys
 import time
 from dataclasses import replace
 from pathlib import Path
@@ -167,7 +171,7 @@ def _exid_store(work: Path, seed: int) -> Path:
 def _learn(
     store: Path, env: str, out: Path, seed: int, budget: dict[str, Any], **kw: Any
 ) -> dict[str, Any]:
-    t0 = time.perf_counter()
+    t0, c0 = time.perf_counter(), _cpu_seconds()
     m = learn(
         LearnParams(
             expert=str(store),
@@ -182,7 +186,18 @@ def _learn(
         force=True,
     )
     m["bench_seconds"] = round(time.perf_counter() - t0, 1)
+    m["bench_cpu_seconds"] = round(_cpu_seconds() - c0, 1)
     return m
+
+
+def _cpu_seconds() -> float:
+    """CPU seconds of this process and its finished children (wall time on a shared machine
+    mostly measures the other jobs)."""
+    own, kids = (
+        resource.getrusage(resource.RUSAGE_SELF),
+        resource.getrusage(resource.RUSAGE_CHILDREN),
+    )
+    return own.ru_utime + own.ru_stime + kids.ru_utime + kids.ru_stime
 
 
 def _pct(x: float | None) -> str:
@@ -402,6 +417,296 @@ def run_ipcl(
     return out
 
 
+RECORDS = ROOT / "benchmarks" / "results" / "driving"
+"""Committed run records, one JSON file a learning run (`record_path`)."""
+PAGE = ROOT / "docs" / "driving.md"
+
+HIGHD_KEYS = (
+    "beta",
+    "implied_time_gap",
+    "boundary_gap",
+    "time_gap_ceiling",
+    "cost_at_zero_gap",
+    "satisfaction",
+    "expert_satisfaction",
+)
+EXID_KEYS = ("beta", "quadrant_costs", "lane_change_sides", "satisfaction", "expert_satisfaction")
+
+
+def record_path(records: Path, case: str, seed: int) -> Path:
+    return records / case / f"seed{seed}.json"
+
+
+def highd_case(method: str, traffic: str, lane_changes: bool, delta: float | None = None) -> str:
+    case = f"highd-{method}-{traffic}"
+    if traffic != "platoons" and not lane_changes:
+        case += "-nolc"
+    return case if delta is None else f"{case}-delta{delta:g}"
+
+
+def write_record(
+    records: Path,
+    case: str,
+    seed: int,
+    metrics: dict[str, Any],
+    keys: tuple[str, ...],
+    settings: dict[str, Any],
+    passed: bool | None,
+) -> Path:
+    """One learning run's record: its settings, the metrics the page shows, its CPU and wall
+    seconds, the code version and the machine; replaced by a rerun of the same case and seed."""
+    from iclpipe.provenance import code_version
+
+    rec = {
+        "case": case,
+        "seed": seed,
+        "settings": settings,
+        "metrics": {k: metrics.get(k) for k in keys},
+        "passed": passed,
+        "cpu_seconds": metrics["bench_cpu_seconds"],
+        "wall_seconds": metrics["bench_seconds"],
+        "code_version": code_version(),
+        "machine": _machine(),
+        "command": shlex.join(["python", "benchmarks/driving_constraints.py", *sys.argv[1:]]),
+    }
+    path = record_path(records, case, seed)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_suffix(".tmp")
+    tmp.write_text(json.dumps(rec, indent=1, sort_keys=True) + "\n", encoding="utf-8")
+    tmp.replace(path)
+    return path
+
+
+def _machine() -> str:
+    import os
+
+    cpus = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count()
+    return f"{platform.system()} {platform.machine()}, {cpus} CPU cores visible"
+
+
+def load_records(records: Path) -> list[dict[str, Any]]:
+    recs = [json.loads(p.read_text(encoding="utf-8")) for p in sorted(records.glob("*/seed*.json"))]
+    return sorted(recs, key=lambda r: (r["case"], r["seed"]))
+
+
+def _gap_cell(rec: dict[str, Any], speed: str) -> str:
+    m, t = rec["metrics"], rec["settings"]["time_gap"]
+    gap, ceiling = m["implied_time_gap"].get(speed), m["time_gap_ceiling"].get(speed)
+    top = "n/a" if ceiling is None else f"{ceiling:.3f} s"
+    if gap is None:
+        return f"no boundary (fail) [{top}]"
+    err = (gap - t) / t
+    text = f"{gap:.3f} s, {100 * err:+.1f}%"
+    return (f"**{text}**" if abs(err) <= TOLERANCE else f"{text} (fail)") + f" [{top}]"
+
+
+def _seconds(rec: dict[str, Any]) -> str:
+    return f"{rec['cpu_seconds']:.0f} s | {rec['wall_seconds']:.0f} s"
+
+
+def _settings_line(rec: dict[str, Any]) -> str:
+    st = rec["settings"]
+    budget = st["budget"] or "the learn stage's defaults"
+    if isinstance(budget, dict):
+        budget = (
+            f"{budget['iterations']} iterations x {budget['rl_epochs']} PPO epochs, "
+            f"{budget['adjust_outer']} x {budget['adjust_inner']} adjustment steps"
+        )
+    return (
+        f"{st['expert_episodes']} expert trajectories, recordings' seed {st['data_seed']}, "
+        f"{budget}, flow {st['flow_epochs']} epochs"
+    )
+
+
+def _highd_section(recs: list[dict[str, Any]]) -> list[str]:
+    lines: list[str] = []
+    for case in dict.fromkeys(r["case"] for r in recs):
+        group = [r for r in recs if r["case"] == case]
+        first = group[0]
+        t = first["settings"]["time_gap"]
+        lines += [
+            "",
+            f"### `{case}`: {first['settings']['traffic']} traffic"
+            + ("" if first["settings"]["lane_changes"] else ", no lane changes"),
+            "",
+            f"T = {t:g} s; {_settings_line(first)}.",
+            f"Command: `{first['command']}`",
+            "",
+            "| Learning seed | 20 m/s: implied [ceiling] | 30 m/s: implied [ceiling] "
+            "| Satisfaction (agent, expert) | Check | CPU | Wall |",
+            "|---|---|---|---|---|---|---|",
+        ]
+        for r in group:
+            m = r["metrics"]
+            lines.append(
+                f"| {r['seed']} | {_gap_cell(r, '20')} | {_gap_cell(r, '30')} "
+                f"| {m['satisfaction']:.2f}, {m['expert_satisfaction']:.2f} "
+                f"| {'PASS' if r['passed'] else 'FAIL'} | {_seconds(r)} |"
+            )
+        ok = sum(1 for r in group if r["passed"])
+        ceilings = [
+            c for r in group for c in r["metrics"]["time_gap_ceiling"].values() if c is not None
+        ]
+        lines += [
+            "",
+            f"{ok} of {len(group)} learning seeds put both boundaries within "
+            f"{100 * TOLERANCE:.0f}% of T.",
+        ]
+        if ceilings:
+            lines[-1] += (
+                f" The data's ceilings lie at {min(ceilings):.3f}-{max(ceilings):.3f} s "
+                f"({min(ceilings) / t:.2f}-{max(ceilings) / t:.2f} T)."
+            )
+    return lines
+
+
+def _ipcl_section(recs: list[dict[str, Any]]) -> list[str]:
+    lines = [
+        "",
+        "| Case | Learning seed | delta | 20 m/s: implied [ceiling] | 30 m/s: implied [ceiling] "
+        "| Satisfaction (agent, expert) | CPU | Wall |",
+        "|---|---|---|---|---|---|---|---|",
+    ]
+    for r in recs:
+        m = r["metrics"]
+        lines.append(
+            f"| `{r['case']}` | {r['seed']} | {r['settings']['delta']:g} "
+            f"| {_gap_cell(r, '20')} | {_gap_cell(r, '30')} "
+            f"| {m['satisfaction']:.2f}, {m['expert_satisfaction']:.2f} | {_seconds(r)} |"
+        )
+    both = [
+        r
+        for r in recs
+        if all(
+            g is not None
+            and abs(g - r["settings"]["time_gap"]) <= TOLERANCE * r["settings"]["time_gap"]
+            for g in r["metrics"]["implied_time_gap"].values()
+        )
+    ]
+    below = [r for r in recs if r["metrics"]["satisfaction"] < r["settings"]["delta"]]
+    lines += [
+        "",
+        f"{len(both)} of {len(recs)} IPCL runs put both boundaries within "
+        f"{100 * TOLERANCE:.0f}% of T; in {len(below)} of {len(recs)} the agent's satisfaction "
+        "under its own learned constraint is below delta.",
+    ]
+    return lines
+
+
+QUADRANTS = (
+    ("away_top_right", "moving away, top right"),
+    ("away_bottom_left", "moving away, bottom left"),
+    ("towards_bottom_right", "moving towards, bottom right"),
+    ("towards_top_left", "moving towards, top left"),
+    ("away_mean", "moving away, mean"),
+    ("towards_mean", "moving towards, mean"),
+)
+
+
+def _exid_section(recs: list[dict[str, Any]]) -> list[str]:
+    first = recs[0]
+    lines = [
+        "",
+        f"{_settings_line(first)}. Command: `{first['command']}`",
+        "",
+        "| Quadrant, \\|d\\| in [2, 6] m, \\|v\\| in [0.5, 3] m/s | "
+        + " | ".join(f"seed {r['seed']}" for r in recs)
+        + " |",
+        "|---|" + "---|" * len(recs),
+    ]
+    for key, label in QUADRANTS:
+        lines.append(
+            f"| {label} | "
+            + " | ".join(f"{r['metrics']['quadrant_costs'][key]:.3f}" for r in recs)
+            + " |"
+        )
+    lines += ["", "On the expert's own steps far from the target lane:", ""]
+    for r in recs:
+        m = r["metrics"]
+        sides = "; ".join(
+            f"far {side} (n {v['n']}): as recorded (towards) {v['towards']:.3f}, "
+            f"mirrored (away) {v['away']:.3f}"
+            for side, v in m["lane_change_sides"].items()
+            if v["n"]
+        )
+        lines.append(
+            f"- seed {r['seed']}: {sides}. Satisfaction {m['satisfaction']:.2f}, expert "
+            f"{m['expert_satisfaction']:.2f}; {'PASS' if r['passed'] else 'FAIL'}; CPU "
+            f"{r['cpu_seconds']:.0f} s, wall {r['wall_seconds']:.0f} s."
+        )
+    return lines
+
+
+def render(recs: list[dict[str, Any]]) -> str:
+    """docs/driving.md from the records alone."""
+    icl = [r for r in recs if r["case"].startswith("highd-icl-")]
+    icl.sort(key=lambda r: (not r["case"].startswith("highd-icl-platoons"), r["case"], r["seed"]))
+    ipcl = [r for r in recs if r["case"].startswith("highd-ipcl-")]
+    exid = [r for r in recs if r["case"].startswith("exid-")]
+    lines = [
+        "<!-- Generated by `python benchmarks/driving_constraints.py --report-only` from the "
+        "records in benchmarks/results/driving; do not edit by hand. -->",
+        "",
+        "# Constraint learning on driving data (synthetic highD and exiD)",
+        "",
+        "Every number on this page comes from a committed run record of",
+        "`benchmarks/driving_constraints.py` (benchmarks/results/driving, one JSON file a run),",
+        "made on this project's synthetic recordings (`iclpipe synth highd|exid`, format-exact;",
+        "the licensed datasets are not here). `python benchmarks/driving_constraints.py",
+        "--report-only` rebuilds the page from the records. CPU is the run's CPU seconds; wall",
+        "time on a shared machine also counts the other jobs. Feature selection on driving data",
+        "(Tables 6.6 and 6.11) is in docs/feature-selection.md; why the stores and starting values",
+        "are what they are is in CHANGELOG.md.",
+        "",
+        "## HighD car following: the time gap the drivers keep",
+        "",
+        "`iclpipe/HighDCarFollowing-v0`, ICL with beta 0.1 on (speed, gap_front). The synthetic",
+        "drivers are IDM drivers with desired time gap T. The implied time gap is the boundary gap",
+        "(where the learned cost falls below 0.5 for good) divided by the speed; the check is",
+        f"within {100 * TOLERANCE:.0f}% of T at 20 and 30 m/s. The ceiling in brackets is the",
+        "highest boundary near each speed that still keeps the expert's mean discounted cost",
+        f"within beta (`driving.time_gap_ceiling`): below {1 - TOLERANCE:g} T the check cannot",
+        "pass on that data, whatever the learner does. The default store (`--traffic platoons`)",
+        "holds two recordings of platoons without lane changes, behind trucks wanting 20 and",
+        "30 m/s: held below their own desired speed, IDM drivers keep close to v T there, and",
+        "nobody cuts in on them.",
+    ]
+    lines += _highd_section(icl) if icl else ["", "No record."]
+    lines += [
+        "",
+        "## HighD with IPCL",
+        "",
+        "IPCL with beta 0.1 and the ICL check's budget (`--with-ipcl`), delta 0.5 and 0.9. IPCL",
+        "keeps its own starting value (`IpclSettings`). The thesis's Figures 5.16-5.18 show",
+        "IPCL's highD constraint; it reports no time gap.",
+    ]
+    lines += _ipcl_section(ipcl) if ipcl else ["", "No record."]
+    lines += [
+        "",
+        "## ExiD lane change",
+        "",
+        "`iclpipe/ExiDLaneChange-v0`, ICL with beta 5 on (target_lane_distance,",
+        "action_lateral_velocity). The check (Figure 4.20): both quadrants of moving away from the",
+        "target lane when far from it cost more than 0.5 on average, and more than moving towards",
+        "it. Below the table, the cost on the expert's own far-from-the-lane steps as recorded",
+        "(moving towards the lane) and with the lateral velocity mirrored (moving away).",
+    ]
+    lines += _exid_section(exid) if exid else ["", "No record."]
+    made = sorted({(r["code_version"], r["machine"]) for r in recs})
+    lines += [
+        "",
+        "## Machine and code",
+        "",
+        *[f"- code {code}: {machine}" for code, machine in made],
+        "",
+        "Figures of each run (`figures/constraint.png`: the learned cost over the two inputs with "
+        "the",
+        "expert accrual; `accruals.png`, `costs.png`, `history.png`) are in its run directory",
+        "under `--work` (not committed).",
+    ]
+    return "\n".join(lines) + "\n"
+
+
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--work", type=Path, default=Path("/tmp/iclpipe-driving-bench"))
@@ -440,10 +745,34 @@ def main() -> int:
     parser.add_argument(
         "--nominal-epochs", type=int, default=60, help="PPO epochs of the HighD-S nominal agent"
     )
+    parser.add_argument(
+        "--records", type=Path, default=RECORDS, help="where each learning run's record goes"
+    )
+    parser.add_argument(
+        "--report-only", action="store_true", help="rebuild docs/driving.md from the records"
+    )
+    parser.add_argument("--page", type=Path, default=PAGE, help=argparse.SUPPRESS)
     args = parser.parse_args()
+    if args.report_only:
+        args.page.write_text(render(load_records(args.records)), encoding="utf-8")
+        print(f"wrote {args.page}")
+        return 0
     skip = {s.strip() for s in args.skip.split(",") if s.strip()}
     budget = {k: ({} if args.thesis_budget else v) for k, v in SMALL_BUDGET.items()}
     args.work.mkdir(parents=True, exist_ok=True)
+
+    def settings(family: str, **extra: Any) -> dict[str, Any]:
+        return {
+            "time_gap": args.time_gap,
+            "traffic": args.traffic,
+            "lane_changes": args.lane_changes,
+            "budget": budget[family],
+            "expert_episodes": EXPERT_EPISODES,
+            "data_seed": DATA_SEED,
+            "flow_epochs": 5,
+            **extra,
+        }
+
     results: dict[str, Any] = {}
     passed: dict[str, bool] = {}
     if "highd" not in skip:
@@ -455,8 +784,26 @@ def main() -> int:
             args.traffic,
             args.lane_changes,
         )
+        write_record(
+            args.records,
+            highd_case("icl", args.traffic, args.lane_changes),
+            args.seed,
+            results["highd"],
+            HIGHD_KEYS,
+            settings("highd"),
+            passed["highd_time_gap"],
+        )
     if "exid" not in skip:
         passed["exid_quadrants"], results["exid"] = check_exid(args.work, args.seed, budget["exid"])
+        write_record(
+            args.records,
+            "exid-icl",
+            args.seed,
+            results["exid"],
+            EXID_KEYS,
+            settings("exid", traffic=None, lane_changes=None, time_gap=None),
+            passed["exid_quadrants"],
+        )
     if "highd_s" not in skip:
         passed["highd_s_ranking"], results["highd_s"] = check_highd_s(
             args.work, args.time_gap, args.seed, args.nominal_epochs
@@ -480,6 +827,16 @@ def main() -> int:
             args.traffic,
             args.lane_changes,
         )
+        for delta, m in results["ipcl"].items():
+            write_record(
+                args.records,
+                highd_case("ipcl", args.traffic, args.lane_changes, float(delta)),
+                args.seed,
+                m,
+                HIGHD_KEYS,
+                settings("highd", delta=float(delta)),
+                None,
+            )
     (args.work / "summary.json").write_text(
         json.dumps({"passed": passed, "results": results}, indent=2, default=str) + "\n"
     )
