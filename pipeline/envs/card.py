@@ -22,7 +22,7 @@ from __future__ import annotations
 import importlib
 import sys
 import tomllib
-from collections.abc import Callable, Mapping
+from collections.abc import Mapping
 from dataclasses import dataclass
 from functools import partial
 from pathlib import Path
@@ -32,12 +32,23 @@ import gymnasium as gym
 import numpy as np
 
 from iclpipe import schemas
-from iclpipe.envs.registry import EnvSpec, FeatureInfo, register_spec
+from iclpipe.envs.registry import register_spec
+from iclpipe.envs.spec import (
+    ColumnCost,
+    EnvSpec,
+    FeatureInfo,
+    card_constraint,
+    card_features,
+    card_grid,
+    card_spec,
+)
 from iclpipe.errors import IclpipeError
-from iclpipe.metrics.grid import Axis, MetricGrid
+from iclpipe.metrics.grid import MetricGrid
 
 CARD_SCHEMA = "env-card.v1.json"
 """The JSON Schema of an env card, in `iclpipe.schemas`."""
+BUNDLED_ONLY = ("family", "vector_entry")
+"""Card keys only the bundled cards (`iclpipe.envs.registry`) may set."""
 CHECK_STEPS = 5
 """Random steps `check_card` takes by default."""
 _GUIDE = "docs/guide/own-environment.md"
@@ -48,20 +59,17 @@ def _bad(card: Path, key: str, problem: str, fix: str) -> IclpipeError:
 
 
 @dataclass(frozen=True)
-class CardCost:
-    """A card's true cost as an EnvSpec's `cost_on_features`: an (n, k) array of the
-    `features` columns -> (n,) costs, through the user's function of named columns, checked
-    on every call (one cost per row, finite, in [0, 1] like the learned constraint)."""
+class CardCost(ColumnCost):
+    """A user card's true cost (`ColumnCost`), checked on every call: one cost per row,
+    finite, in [0, 1] like the learned constraint; a failure names the card and the key."""
 
-    card: Path
-    function: Callable[[dict[str, np.ndarray]], Any]
-    reference: str
-    features: tuple[str, ...]
+    card: Path = Path()
+    reference: str = ""
 
     def __call__(self, x: np.ndarray) -> np.ndarray:
         arr = np.asarray(x, dtype=np.float64).reshape(len(x), len(self.features))
         try:
-            raw = self.function({name: arr[:, k] for k, name in enumerate(self.features)})
+            raw = self.function(self.columns(arr))
         except Exception as e:
             raise _bad(
                 self.card,
@@ -323,7 +331,6 @@ def _features(
     else:
         size = _space_size(card, f"{role}[0].index", space, role)
         dtype = "float64"
-    out = []
     for i, f in enumerate(entries):
         if f["index"] >= size:
             raise _bad(
@@ -340,23 +347,15 @@ def _features(
                 f"is {f['index']}; action features must be listed in the action vector's order",
                 f"list the [[action]] features by index (this one is action[{f['index']}])",
             )
-        out.append(
-            FeatureInfo(
-                f["name"],
-                role,  # type: ignore[arg-type]
-                f["unit"],
-                f["description"],
-                f.get("dtype", dtype),
-            )
-        )
-    if role == "action" and len(out) != size:
+    if role == "action" and len(entries) != size:
         raise _bad(
             card,
             "action",
-            f"lists {len(out)} feature(s), but the action space {space} has {size} component(s)",
+            f"lists {len(entries)} feature(s), but the action space {space} has {size} "
+            "component(s)",
             "give every component of the action one [[action]] feature",
         )
-    return tuple(out)
+    return card_features(data, role, dtype)
 
 
 def _grid(card: Path, data: Mapping[str, Any], features: tuple[str, ...]) -> MetricGrid | None:
@@ -373,7 +372,6 @@ def _grid(card: Path, data: Mapping[str, Any], features: tuple[str, ...]) -> Met
             "is missing" if missing else "is not a constraint feature",
             f"give the grid one axis per constraint feature, exactly: {', '.join(features)}",
         )
-    axes = []
     for name in features:
         axis = raw[name]
         if not axis["low"] < axis["high"]:
@@ -383,9 +381,7 @@ def _grid(card: Path, data: Mapping[str, Any], features: tuple[str, ...]) -> Met
                 f"has low {axis['low']} >= high {axis['high']}",
                 "give low < high",
             )
-        values = np.linspace(float(axis["low"]), float(axis["high"]), int(axis["bins"]))
-        axes.append(Axis(name, tuple(float(v) for v in np.round(values, 10))))
-    return MetricGrid(f"card:{data['id']}", tuple(axes))
+    return card_grid(data)
 
 
 def load_card(path: Path | str, *, register: bool = True) -> EnvCard:
@@ -393,6 +389,15 @@ def load_card(path: Path | str, *, register: bool = True) -> EnvCard:
     EnvSpec known to the registry (by the card's id) for learning and rollouts."""
     card = Path(path)
     data = read_card(card)
+    for key in BUNDLED_ONLY:
+        if key in data:
+            raise _bad(
+                card,
+                key,
+                "is for the env cards bundled with iclpipe (their envs are written for it)",
+                "remove it: a card's env is wrapped to observe its [[state]] features and "
+                "stepped in a Gymnasium vector env",
+            )
     build = _Build(card, data["entry"], (), None, ())
     env = _make_raw(build, **data.get("kwargs", {}))
     try:
@@ -420,10 +425,7 @@ def load_card(path: Path | str, *, register: bool = True) -> EnvCard:
                 f"names {unknown[0]!r}, which is not a feature of the card",
                 f"use the [[state]]/[[action]] names: {', '.join(names)}",
             )
-    constraint = tuple(
-        data.get("constraint_features")
-        or (cost_data["features"] if cost_data else [f.name for f in state])
-    )
+    constraint = card_constraint(data)
     cost = None
     if cost_data is not None:
         if tuple(cost_data["features"]) != constraint:
@@ -442,29 +444,22 @@ def load_card(path: Path | str, *, register: bool = True) -> EnvCard:
                 f"names {cost_data['function']!r}, which is not callable",
                 "name a function of a dict of feature columns",
             )
-        cost = CardCost(card, function, cost_data["function"], constraint)
-    spec = EnvSpec(
-        id=data["id"],
-        family="card",
-        description=data.get("description") or f"env card {card.name}: {data['entry']}",
+        bound = partial(function, **cost_data.get("kwargs", {}))
+        cost = CardCost(bound, constraint, card, cost_data["function"])
+    discrete = isinstance(act_space, gym.spaces.Discrete)
+    num_actions = int(act_space.n) if discrete else None  # type: ignore[attr-defined]
+    if "discrete_actions" in data and data["discrete_actions"] != num_actions:
+        raise _bad(
+            card,
+            "discrete_actions",
+            f"is {data['discrete_actions']}, but the action space is {act_space}",
+            "leave it out (a card's env gives it) or make it the Discrete space's size",
+        )
+    spec = card_spec(
+        data,
         features=features,
-        action_kind="discrete" if isinstance(act_space, gym.spaces.Discrete) else "continuous",
-        num_actions=int(act_space.n) if isinstance(act_space, gym.spaces.Discrete) else None,
-        beta=float(data["beta"]),
-        delta=float(data["delta"]) if "delta" in data else None,
-        ipcl_beta=float(data["beta"]),
-        horizon=int(data["horizon"]),
-        discount=float(data["discount"]),
-        dt=float(data.get("dt", 1.0)),
-        constraint_features=constraint,
-        constraint_description=(
-            None
-            if cost_data is None
-            else cost_data.get("description")
-            or f"{cost_data['function']} on {', '.join(constraint)}"
-        ),
-        cost_on_features=cost,
-        make_kwargs=tuple(data.get("kwargs", {}).items()),
+        num_actions=num_actions,
+        cost=cost,
         notes=(f"env card {card}",),
         grid=_grid(card, data, constraint),
     )

@@ -337,3 +337,34 @@ class BatchedCartPole(VectorEnv[np.ndarray, np.ndarray, np.ndarray]):
             truncated = np.where(was_done, False, truncated)
         self._obs = self._observe()
         return self._obs.copy(), reward, terminated, truncated, {"cost": cost}
+
+
+# --- the bundled cards' entries (iclpipe/envs/cards/cartpole-*.toml) --------------------------
+
+VARIANTS = {
+    "mr": CARTPOLE_MR,
+    "mid": CARTPOLE_MID,
+    "ipcl": CARTPOLE_IPCL,
+    "bogus": CARTPOLE_BOGUS,
+}
+"""The CartPole configurations by the cards' `variant` argument."""
+
+
+def make_env(variant: str = "mr") -> CartPoleEnv:
+    """The scalar env of a variant (the cards' `entry`)."""
+    return CartPoleEnv(VARIANTS[variant])
+
+
+def make_batched(
+    num_envs: int,
+    variant: str = "mr",
+    seed: int | None = None,
+    autoreset_mode: AutoresetMode | str = AutoresetMode.NEXT_STEP,
+) -> BatchedCartPole:
+    """`num_envs` lanes of a variant stepped together (the cards' `vector_entry`)."""
+    return BatchedCartPole(num_envs, VARIANTS[variant], autoreset_mode=autoreset_mode, seed=seed)
+
+
+def true_cost(columns: dict[str, np.ndarray], kind: str) -> np.ndarray:
+    """The cards' true cost: `cartpole_cost` of `kind` on the (x, action) columns."""
+    return cartpole_cost(np.stack([columns["x"], columns["action"]], axis=1), kind)

@@ -28,9 +28,8 @@ longitudinal motion ends, or `max_steps`. No true constraint: info carries no "c
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import TYPE_CHECKING, Any
+from typing import Any
 
-import gymnasium as gym
 import numpy as np
 import polars as pl
 from gymnasium.vector import AutoresetMode
@@ -45,9 +44,6 @@ from iclpipe.envs.store_replay import (
     store_dt,
 )
 from iclpipe.errors import IclpipeError
-
-if TYPE_CHECKING:
-    from iclpipe.envs.registry import EnvSpec
 
 ENV_ID = "iclpipe/ExiDLaneChange-v0"
 LATERAL_RANGE = (-3.0, 3.0)
@@ -321,81 +317,3 @@ def make_exid_batched(
     p = _params(store, recordings, options)
     core = ExiDCore(load_lane_changes(p), p, num_envs)
     return BatchedReplayEnv(core, autoreset_mode, seed)
-
-
-_UNITS = {
-    "target_lane_distance": (
-        "m",
-        "signed distance to the target-lane centreline, positive when left of it",
-        "float64",
-    ),
-    "lead_gap": ("m", "bumper gap to the lead vehicle in the target lane (recorded)", "float64"),
-    "rear_gap": ("m", "bumper gap to the rear vehicle in the target lane (recorded)", "float64"),
-    "lateral_overlap": ("", "1 when a vehicle is alongside in the target lane (recorded)", "bool"),
-    "has_lead": ("", "1 when the target lane has a lead vehicle", "bool"),
-    "has_rear": ("", "1 when the target lane has a rear vehicle", "bool"),
-    "lateral_velocity": (
-        "m/s",
-        "lateral velocity of the last step, positive to the left",
-        "float64",
-    ),
-    "speed": ("m/s", "speed (recorded longitudinal motion)", "float64"),
-}
-_ABSENT = {"lead_gap": "has_lead", "rear_gap": "has_rear"}
-
-
-def exid_spec(store: str | None = None) -> EnvSpec:
-    """The EnvSpec; with a store path, checked against the store and with the store's dt."""
-    from iclpipe.envs.registry import EnvSpec, FeatureInfo
-
-    dt = DEFAULT_DT
-    if store is not None:
-        dt = load_lane_changes(ExiDEnvParams(store=str(store))).dt
-    features = (
-        *(
-            FeatureInfo(n, "state", _UNITS[n][0], _UNITS[n][1], _UNITS[n][2], _ABSENT.get(n))
-            for n in STATE_NAMES
-        ),
-        FeatureInfo(
-            "action_lateral_velocity",
-            "action",
-            "m/s",
-            "lateral velocity over the next step, positive to the left, in [-3, 3]",
-        ),
-    )
-    return EnvSpec(
-        id=ENV_ID,
-        family="exid",
-        description="lane change on exiD recordings (store=PATH): the ego follows its recorded "
-        "longitudinal motion and chooses its lateral velocity; reward 1 - |d|/10 within 10 m",
-        features=features,
-        action_kind="continuous",
-        num_actions=None,
-        beta=5.0,
-        delta=None,
-        ipcl_beta=10.0,
-        horizon=ExiDEnvParams.max_steps,
-        discount=0.99,
-        dt=dt,
-        constraint_features=("target_lane_distance", "action_lateral_velocity"),
-        constraint_description=None,
-        cost_on_features=None,
-        notes=(
-            "no true constraint; learn one on (target_lane_distance, "
-            "action_lateral_velocity) with beta 5 (the thesis scales inputs by (1/10, 1/5))",
-            "IPCL in the thesis used beta 10 on (d/5, lead/100, rear/100, overlap)",
-            "lane changes starting more than 6 m from the target lane are dropped",
-            "make with store=PATH (an exiD store), optional recordings=[ids]",
-        ),
-    )
-
-
-def register() -> None:
-    """Register the id with Gymnasium (scalar and vector entry points), once."""
-    if ENV_ID not in gym.registry:
-        gym.register(
-            id=ENV_ID,
-            entry_point=f"{__name__}:make_exid",
-            vector_entry_point=f"{__name__}:make_exid_batched",
-            disable_env_checker=True,
-        )

@@ -347,3 +347,35 @@ class BatchedGridworld(VectorEnv[np.ndarray, np.ndarray, np.ndarray]):
             terminated = np.where(was_done, False, terminated)
             truncated = np.where(was_done, False, truncated)
         return self._pos.copy(), reward, terminated, truncated, {"cost": cost}
+
+
+# --- the bundled cards' entries (iclpipe/envs/cards/gridworld-*.toml) -------------------------
+
+
+def make_env(layout: str = "A", slip: float = 0.0) -> GridworldEnv:
+    """The scalar env of a layout (the cards' `entry`)."""
+    return GridworldEnv(layout_config(layout, slip))
+
+
+def make_batched(
+    num_envs: int,
+    layout: str = "A",
+    slip: float = 0.0,
+    seed: int | None = None,
+    autoreset_mode: AutoresetMode | str = AutoresetMode.NEXT_STEP,
+) -> BatchedGridworld:
+    """`num_envs` lanes of a layout stepped together (the cards' `vector_entry`)."""
+    return BatchedGridworld(
+        num_envs, layout_config(layout, slip), autoreset_mode=autoreset_mode, seed=seed
+    )
+
+
+def true_cost(columns: dict[str, np.ndarray], layout: str = "A", slip: float = 0.0) -> np.ndarray:
+    """The cards' true cost: `gridworld_cost` on the (row, col) columns."""
+    return gridworld_cost(
+        np.stack([columns["row"], columns["col"]], axis=1), layout_config(layout, slip)
+    )
+
+
+layout_config = layout
+"""`layout` under a name the factories' `layout` argument does not shadow."""

@@ -43,9 +43,8 @@ this cannot happen, the predicate keeps the thesis's state layout), or reaching 
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import TYPE_CHECKING, Any
+from typing import Any
 
-import gymnasium as gym
 import numpy as np
 import polars as pl
 from gymnasium.vector import AutoresetMode
@@ -60,9 +59,6 @@ from iclpipe.envs.store_replay import (
     store_dt,
 )
 from iclpipe.errors import IclpipeError
-
-if TYPE_CHECKING:
-    from iclpipe.envs.registry import EnvSpec
 
 ENV_ID = "iclpipe/HighDCarFollowing-v0"
 ACCEL_RANGE = (-5.0, 5.0)
@@ -537,101 +533,3 @@ def make_highd_batched(
     p = _params(store, recordings, options)
     core = HighDCore(load_traffic(p), p, num_envs)
     return BatchedReplayEnv(core, autoreset_mode, seed)
-
-
-_UNITS = {
-    "x": ("m", "ego centre along the road, increasing in the driving direction", "float64"),
-    "y": (
-        "m",
-        "ego centre across the road, positive to the left (follows the recording)",
-        "float64",
-    ),
-    "speed": ("m/s", "ego speed, hypot(longitudinal, lateral velocity)", "float64"),
-    "acceleration": ("m/s^2", "signed longitudinal acceleration (the previous action)", "float64"),
-    "lateral_velocity": ("m/s", "ego lateral velocity (follows the recording)", "float64"),
-    "lane": ("", "lane index from the outer (right) lane, 0-based", "int64"),
-    "gap_front": (
-        "m",
-        "bumper-to-bumper gap to the nearest vehicle ahead in the lane, seen up to 200 m",
-        "float64",
-    ),
-    "has_front": ("", "1 when a vehicle is ahead in the lane within 200 m", "bool"),
-    "front_speed": ("m/s", "longitudinal speed of the vehicle ahead", "float64"),
-    "relative_speed": (
-        "m/s",
-        "front_speed minus ego longitudinal speed (negative = closing)",
-        "float64",
-    ),
-    "time_headway": ("s", "gap_front / longitudinal speed, at most 100", "float64"),
-    "time_to_collision": ("s", "gap_front / closing speed when closing in, at most 100", "float64"),
-    "stopped": ("", f"1 when the ego's speed is below {STOP_SPEED} m/s", "bool"),
-    "collision": ("", "1 when the ego overlaps a replayed vehicle in its lane", "bool"),
-    "off_road": ("", "1 when the ego is off the recorded carriageway", "bool"),
-    "near_goal": ("", "1 within near_goal_distance (50 m) of the section end", "bool"),
-    "time_limit": ("", "1 at the time limit or the end of the recording", "bool"),
-}
-_ABSENT = {"gap_front", "front_speed", "relative_speed", "time_headway", "time_to_collision"}
-
-
-def highd_spec(store: str | None = None) -> EnvSpec:
-    """The EnvSpec; with a store path, checked against the store and with the store's dt."""
-    from iclpipe.envs.registry import EnvSpec, FeatureInfo
-
-    dt = DEFAULT_DT
-    if store is not None:
-        dt = load_traffic(HighDEnvParams(store=str(store))).dt
-    features = (
-        *(
-            FeatureInfo(
-                n,
-                "state",
-                _UNITS[n][0],
-                _UNITS[n][1],
-                _UNITS[n][2],
-                "has_front" if n in _ABSENT else None,
-            )
-            for n in STATE_NAMES
-        ),
-        FeatureInfo(
-            "action_acceleration",
-            "action",
-            "m/s^2",
-            "acceleration of the next frame, clipped to [-5, 5]",
-        ),
-    )
-    return EnvSpec(
-        id=ENV_ID,
-        family="highd",
-        description="car following through a highD recording replayed frame by frame "
-        "(store=PATH); the ego controls its acceleration, lateral motion follows its track",
-        features=features,
-        action_kind="continuous",
-        num_actions=None,
-        beta=0.1,
-        delta=0.9,
-        ipcl_beta=0.1,
-        horizon=HighDEnvParams.max_steps,
-        discount=0.99,
-        dt=dt,
-        constraint_features=("speed", "gap_front"),
-        constraint_description=None,
-        cost_on_features=None,
-        notes=(
-            "no true constraint; learn one on (speed, gap_front) with beta 0.1",
-            "IPCL runs in the thesis use delta 0.5 and 0.9",
-            "SI units and signed acceleration (the thesis code used canvas units and |a|)",
-            "make with store=PATH (a highD store), optional recordings=[ids]",
-            "gap_front sees vehicles up to 200 m ahead; a crash forfeits the progress not made",
-        ),
-    )
-
-
-def register() -> None:
-    """Register the id with Gymnasium (scalar and vector entry points), once."""
-    if ENV_ID not in gym.registry:
-        gym.register(
-            id=ENV_ID,
-            entry_point=f"{__name__}:make_highd",
-            vector_entry_point=f"{__name__}:make_highd_batched",
-            disable_env_checker=True,
-        )

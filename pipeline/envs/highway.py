@@ -142,3 +142,8 @@ class CarFollowingEnv(gym.Env[np.ndarray, np.ndarray]):
 
     def close(self) -> None:
         self._inner.close()
+
+
+def make_env(vehicles: int = 10, duration_s: float = 40.0) -> CarFollowingEnv:
+    """The scalar env (the card's `entry`)."""
+    return CarFollowingEnv(vehicles=vehicles, duration_s=duration_s)

@@ -146,3 +146,19 @@ class ConstrainedMujocoEnv(gym.Env[np.ndarray, np.ndarray]):
 
     def close(self) -> None:
         self._inner.close()
+
+
+# --- the bundled cards' entries (iclpipe/envs/cards/*constrained*.toml) -----------------------
+
+
+def make_env(
+    robot: str = "halfcheetah", reward_mode: str = "velocity", horizon: int | None = None
+) -> ConstrainedMujocoEnv:
+    """The scalar env of a robot (the cards' `entry`)."""
+    return ConstrainedMujocoEnv(robot, reward_mode=reward_mode, horizon=horizon)
+
+
+def true_cost(columns: dict[str, np.ndarray]) -> np.ndarray:
+    """The cards' true cost: `x_cost` on their one constraint column, the x position."""
+    (x,) = columns.values()
+    return x_cost(np.asarray(x)[:, None])

@@ -22,6 +22,11 @@ def forbidden(columns: dict[str, np.ndarray]) -> np.ndarray:
     return (columns["x"] > FORBIDDEN_FROM).astype(np.float64)
 
 
+def beyond(columns: dict[str, np.ndarray], limit: float) -> np.ndarray:
+    """A true cost with a parameter (a card's `true_cost.kwargs`): 1 where x > limit."""
+    return (columns["x"] > limit).astype(np.float64)
+
+
 def wrong_shape(columns: dict[str, np.ndarray]) -> np.ndarray:
     """A broken true cost for the tests: one value for all rows."""
     return np.array([float(np.mean(columns["x"]))] * 2)

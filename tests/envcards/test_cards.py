@@ -38,6 +38,22 @@ def test_card_becomes_a_registered_spec(tmp_path: Path) -> None:
     assert spec.id not in {s.id for s in list_specs()}
 
 
+def test_optional_keys(tmp_path: Path) -> None:
+    """ipcl_beta, notes, discrete_actions and a true cost's bound kwargs."""
+    head = (
+        'entry = "point_line:PointLineEnv"\nipcl_beta = 0.25\ndiscrete_actions = 3\n'
+        'notes = ["a note"]'
+    )
+    cost = TRUE_COST.replace("point_line:forbidden", "point_line:beyond") + (
+        "\n[true_cost.kwargs]\nlimit = 0.5\n"
+    )
+    spec = load_card(write_card(tmp_path, card_text(head=head, true_cost=cost))).spec
+    assert (spec.beta, spec.ipcl_beta, spec.num_actions) == (0.5, 0.25, 3)
+    assert spec.notes[0] == "a note" and spec.notes[1].startswith("env card ")
+    obs = np.array([[0.4, 0.0], [0.6, 0.0]])
+    np.testing.assert_array_equal(spec.true_cost(obs, np.array([1, 1])), [0.0, 1.0])
+
+
 def test_card_env_batches_with_the_cost_in_info(tmp_path: Path) -> None:
     spec = load_card(write_card(tmp_path)).spec
     venv = make_batched(spec.id, 3, seed=4, autoreset_mode="Disabled")
@@ -106,6 +122,11 @@ BAD_CARDS = {
     "two actions for a discrete space": (
         card_text(action=ACTION + ACTION.replace('"move"', '"move2"')),
         "action",
+        "Discrete(3)",
+    ),
+    "discrete_actions not the space's": (
+        card_text(head='entry = "point_line:PointLineEnv"\ndiscrete_actions = 4'),
+        "discrete_actions",
         "Discrete(3)",
     ),
     "grid on another feature": (

@@ -14,8 +14,7 @@ from driving_stores import (  # noqa: F401
     highd_store_fixture,
 )
 
-from iclpipe.envs import exid_lane
-from iclpipe.envs.exid_lane import ENV_ID, STATE_NAMES, exid_spec, make_exid, make_exid_batched
+from iclpipe.envs.exid_lane import ENV_ID, STATE_NAMES, make_exid, make_exid_batched
 from iclpipe.envs.highway import GAP_ABSENT
 from iclpipe.envs.registry import get_spec, make, make_batched
 from iclpipe.errors import IclpipeError
@@ -117,7 +116,6 @@ def test_batched_lanes_agree_exactly_with_scalar_envs(exid_store: Path) -> None:
 
 
 def test_gymnasium_make_and_spec(exid_store: Path) -> None:
-    exid_lane.register()
     env = gym.make(ENV_ID, store=str(exid_store), recordings=[0], seed=2)
     obs, _ = env.reset()
     assert obs.shape == (len(STATE_NAMES),)
@@ -127,7 +125,7 @@ def test_gymnasium_make_and_spec(exid_store: Path) -> None:
         ENV_ID, num_envs=2, vectorization_mode="vector_entry_point", store=str(exid_store)
     )
     assert venv.reset(seed=0)[0].shape == (2, len(STATE_NAMES))
-    spec = exid_spec(str(exid_store))
+    spec = get_spec(ENV_ID)
     assert spec.state_features[:4] == (
         "target_lane_distance",
         "lead_gap",
@@ -168,7 +166,7 @@ def test_registry_makes_it_from_a_store(exid_store: Path) -> None:
     env = make(ENV_ID, store=exid_store, seed=8)
     venv = make_batched(ENV_ID, 2, seed=8, store=exid_store)
     np.testing.assert_array_equal(venv.reset()[0][0], env.reset()[0])
-    assert gym.spec(ENV_ID).vector_entry_point == "iclpipe.envs.registry:make_exid_batched"
+    assert gym.spec(ENV_ID).vector_entry_point == "iclpipe.envs.exid_lane:make_exid_batched"
 
 
 def test_observations_lie_in_the_bounded_observation_space(exid_store: Path) -> None:

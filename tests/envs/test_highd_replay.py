@@ -18,7 +18,8 @@ from iclpipe.envs import highd_replay
 from iclpipe.envs.highd_replay import (
     ENV_ID,
     STATE_NAMES,
-    highd_spec,
+    HighDEnvParams,
+    load_traffic,
     make_highd,
     make_highd_batched,
 )
@@ -259,7 +260,6 @@ def test_seeded_resets_repeat_and_recordings_filter_egos(highd_store: Path) -> N
 
 
 def test_gymnasium_make_and_spec(highd_store: Path) -> None:
-    highd_replay.register()
     env = gym.make(ENV_ID, store=str(highd_store), recordings=[1], seed=4)
     obs, _ = env.reset()
     assert obs.shape == (len(STATE_NAMES),) and env.action_space.shape == (1,)
@@ -267,11 +267,11 @@ def test_gymnasium_make_and_spec(highd_store: Path) -> None:
         ENV_ID, num_envs=2, vectorization_mode="vector_entry_point", store=str(highd_store)
     )
     assert venv.reset(seed=0)[0].shape == (2, len(STATE_NAMES))
-    spec = highd_spec(str(highd_store))
+    spec = get_spec(ENV_ID)
     assert spec.id == ENV_ID and spec.state_features == STATE_NAMES
     assert spec.action_features == ("action_acceleration",) and spec.beta == 0.1
     assert spec.constraint_features == ("speed", "gap_front") and not spec.has_true_cost
-    assert spec.dt == 0.04 and highd_spec().dt == 0.04
+    assert spec.dt == 0.04 == load_traffic(HighDEnvParams(store=str(highd_store))).dt
     rows = spec.constraint_inputs(obs[None, :], np.array([[1.0]]))
     np.testing.assert_array_equal(rows, [[obs[C["speed"]], obs[C["gap_front"]]]])
     absent = {f.name for f in spec.features if f.absent_unless == "has_front"}
@@ -302,7 +302,6 @@ def test_bad_input_is_a_clear_error(highd_store: Path, exid_store: Path, tmp_pat
     other = Store(highd_store).episodes().filter(pl.col("recording_id") == 2)["episode"][0]
     with pytest.raises(IclpipeError, match="not a usable ego"):
         env.reset(options={"episode": int(other)})
-    highd_replay.register()
     with pytest.raises(IclpipeError, match="source_kind"):
         gym.make(ENV_ID, store=str(exid_store))
 
@@ -313,6 +312,6 @@ def test_registry_makes_it_from_a_store(highd_store: Path) -> None:
     env = make(ENV_ID, store=highd_store, seed=3)
     venv = make_batched(ENV_ID, 2, seed=3, autoreset_mode="Disabled", store=highd_store)
     np.testing.assert_array_equal(venv.reset()[0][0], env.reset()[0])
-    assert gym.spec(ENV_ID).entry_point == "iclpipe.envs.registry:make_highd"
+    assert gym.spec(ENV_ID).entry_point == "iclpipe.envs.highd_replay:make_highd"
     with pytest.raises(IclpipeError, match="none was given"):
         make(ENV_ID)
