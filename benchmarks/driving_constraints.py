@@ -50,17 +50,17 @@ from typing import Any
 
 ROOT = Path(__file__).resolve().parents[1]
 
-from iclpipe.constraints.driving_data import (  # noqa: E402
+from iclpipe.constraints.learn_stage import LearnParams, learn  # noqa: E402
+from iclpipe.demos.driving import (  # noqa: E402
     HIGHD_S,
     DrivingRolloutsParams,
     driving_rollouts,
 )
-from iclpipe.constraints.learn_stage import LearnParams, learn  # noqa: E402
+from iclpipe.demos.synthetic_exid import ExiDSynthParams, synth_exid  # noqa: E402
+from iclpipe.demos.synthetic_highd import HighDSynthParams, synth_highd  # noqa: E402
 from iclpipe.features.selection import FeatureSelectionParams, select_features  # noqa: E402
 from iclpipe.ingest.exid import ExiDIngestParams, ingest_exid  # noqa: E402
 from iclpipe.ingest.highd import HighDIngestParams, ingest_highd  # noqa: E402
-from iclpipe.ingest.synthetic_exid import ExiDSynthParams, synth_exid  # noqa: E402
-from iclpipe.ingest.synthetic_highd import HighDSynthParams, synth_highd  # noqa: E402
 from iclpipe.store import Store  # noqa: E402
 
 TOLERANCE = 0.2

@@ -18,12 +18,12 @@ from typing import Any
 
 import numpy as np
 
+from iclpipe.demos.synthetic_exid import ExiDSynthParams, synth_exid
+from iclpipe.demos.synthetic_highd import HighDSynthParams, synth_highd
 from iclpipe.envs.exid_lane import make_exid, make_exid_batched
 from iclpipe.envs.highd_replay import make_highd, make_highd_batched
 from iclpipe.ingest.exid import ExiDIngestParams, ingest_exid
 from iclpipe.ingest.highd import HighDIngestParams, ingest_highd
-from iclpipe.ingest.synthetic_exid import ExiDSynthParams, synth_exid
-from iclpipe.ingest.synthetic_highd import HighDSynthParams, synth_highd
 
 
 def _stores(cache: Path, vehicles: int) -> tuple[Path, Path]:

@@ -125,7 +125,7 @@ def main() -> None:
         child(args.child, args.data, args.out)
         return
 
-    from iclpipe.ingest.synthetic_highd import HighDSynthParams, synth_highd
+    from iclpipe.demos.synthetic_highd import HighDSynthParams, synth_highd
 
     data = args.cache / f"r{args.count}-v{args.vehicles}"
     if not data.exists():

@@ -278,7 +278,7 @@ def backfill(records: Path, work: Path) -> None:
 def _rollout_store(
     env: str, policy: str, seed: int, solver: str, epochs: int | None, episodes: int, out: Path
 ) -> None:
-    from iclpipe.ingest.rollouts import RolloutsParams, ingest_rollouts
+    from iclpipe.demos.rollouts import RolloutsParams, ingest_rollouts
 
     params = RolloutsParams(
         env, policy=policy, episodes=episodes, seed=seed, rl_epochs=epochs, solver=solver
@@ -289,9 +289,9 @@ def _rollout_store(
 def _highd_stores(work: Path, seed: int, episodes: int) -> tuple[Path, Path]:
     """HighD-S: synthetic highD recordings (seed s) ingested as a store; expert = the recorded
     drivers replayed in the env, nominal = unconstrained PPO (the CLI's default epochs)."""
-    from iclpipe.constraints.driving_data import DrivingRolloutsParams, driving_rollouts
+    from iclpipe.demos.driving import DrivingRolloutsParams, driving_rollouts
+    from iclpipe.demos.synthetic_highd import HighDSynthParams, synth_highd
     from iclpipe.ingest.highd import HighDIngestParams, ingest_highd
-    from iclpipe.ingest.synthetic_highd import HighDSynthParams, synth_highd
 
     base = work / f"highd-synth-s{seed}"
     if not base.exists():

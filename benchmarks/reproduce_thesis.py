@@ -267,8 +267,8 @@ THESIS_METRICS = ("cmse", "nad", "satisfaction")
 
 
 def _expert(cell: Cell, work: Path) -> Path:
+    from iclpipe.demos.rollouts import RolloutsParams, ingest_rollouts
     from iclpipe.envs.registry import get_spec
-    from iclpipe.ingest.rollouts import RolloutsParams, ingest_rollouts
 
     name = cell.env.split("/")[-1]
     if cell.expert_solver != "auto":

@@ -35,9 +35,9 @@ from pathlib import Path
 
 import polars as pl
 
+from iclpipe.demos.synthetic_highd import HighDSynthParams, synth_highd
 from iclpipe.features.selection import FeatureSelectionParams, select_features
 from iclpipe.ingest.highd import HighDIngestParams, ingest_highd
-from iclpipe.ingest.synthetic_highd import HighDSynthParams, synth_highd
 from iclpipe.provenance import sha256_file
 from iclpipe.store import Store, StoreBatch, read_info, write_store
 from iclpipe.store import reader as store_reader

@@ -213,7 +213,7 @@ def synth_highd_cmd(
     ] = False,
 ) -> None:
     """Write synthetic highD recordings (IDM/MOBIL traffic) in the exact official format."""
-    from iclpipe.ingest.synthetic_highd import HighDSynthParams, synth_highd
+    from iclpipe.demos.synthetic_highd import HighDSynthParams, synth_highd
 
     if lane_changes and no_lane_changes:
         raise IclpipeError(
@@ -249,7 +249,7 @@ def synth_exid_cmd(
     old_count: OldCount = None,
 ) -> None:
     """Write synthetic exiD recordings and their Lanelet2 map (data/ and maps/lanelet2/)."""
-    from iclpipe.ingest.synthetic_exid import ExiDSynthParams, synth_exid
+    from iclpipe.demos.synthetic_exid import ExiDSynthParams, synth_exid
 
     params = ExiDSynthParams(
         recordings=_count(count, old_count), vehicles=vehicles, seed=seed, time_gap=time_gap

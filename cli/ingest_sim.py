@@ -88,7 +88,7 @@ def rollouts_cmd(
 ) -> None:
     """Roll out a policy in an environment and write the trajectories as a store."""
     from iclpipe.cli.store_cmds import store_summary
-    from iclpipe.ingest.rollouts import RolloutsParams, ingest_rollouts
+    from iclpipe.demos.rollouts import RolloutsParams, ingest_rollouts
 
     env = env_choice(env, env_card)
     params = RolloutsParams(

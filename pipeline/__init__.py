@@ -65,8 +65,8 @@ _EXPORTS: dict[str, str] = {
     "ExiDIngestParams": "iclpipe.ingest.exid:ExiDIngestParams",
     "ingest_mcap": "iclpipe.ingest.mcap_ingest:ingest_mcap",
     "McapIngestParams": "iclpipe.ingest.mcap_ingest:McapIngestParams",
-    "ingest_rollouts": "iclpipe.ingest.rollouts:ingest_rollouts",
-    "RolloutsParams": "iclpipe.ingest.rollouts:RolloutsParams",
+    "ingest_rollouts": "iclpipe.demos.rollouts:ingest_rollouts",
+    "RolloutsParams": "iclpipe.demos.rollouts:RolloutsParams",
     # Feature selection
     "select_features": "iclpipe.features.selection:select_features",
     "FeatureSelectionParams": "iclpipe.features.selection:FeatureSelectionParams",

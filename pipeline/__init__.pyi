@@ -5,6 +5,8 @@ from iclpipe.constraints.learn_stage import learn as learn
 from iclpipe.constraints.learn_stage import recovery_of_run as recovery_of_run
 from iclpipe.constraints.network import ConstraintNet as ConstraintNet
 from iclpipe.constraints.use import load_constraint as load_constraint
+from iclpipe.demos.rollouts import RolloutsParams as RolloutsParams
+from iclpipe.demos.rollouts import ingest_rollouts as ingest_rollouts
 from iclpipe.errors import IclpipeError as IclpipeError
 from iclpipe.features.selection import FeatureSelectionParams as FeatureSelectionParams
 from iclpipe.features.selection import select_features as select_features
@@ -14,8 +16,6 @@ from iclpipe.ingest.highd import HighDIngestParams as HighDIngestParams
 from iclpipe.ingest.highd import ingest_highd as ingest_highd
 from iclpipe.ingest.mcap_ingest import McapIngestParams as McapIngestParams
 from iclpipe.ingest.mcap_ingest import ingest_mcap as ingest_mcap
-from iclpipe.ingest.rollouts import RolloutsParams as RolloutsParams
-from iclpipe.ingest.rollouts import ingest_rollouts as ingest_rollouts
 from iclpipe.metrics.recovery import verdict_text as verdict_text
 from iclpipe.rl.policies import load_policy as load_policy
 from iclpipe.store.integrity import Failure as Failure

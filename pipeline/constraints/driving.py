@@ -19,7 +19,7 @@ What the generic `learn` stage needs for an env that is built from a store (thes
   moving towards it; `lane_change_sides(fn, expert_steps)` compares the two on the expert's
   own far-from-the-lane steps, side by side.
 - `driving_metrics(...)` and `write_driving_figures(...)`: what a run directory adds for these
-  envs (metrics.json keys, thesis-style figures); `iclpipe.constraints.driving_data` writes
+  envs (metrics.json keys, thesis-style figures); `iclpipe.demos.driving` writes
   the expert and nominal stores for feature selection on driving data.
 """
 
@@ -32,6 +32,7 @@ from typing import Any
 import numpy as np
 import polars as pl
 
+from iclpipe.envs.drive import usable_episodes
 from iclpipe.errors import IclpipeError
 
 DRIVING_FAMILIES = ("highd", "exid")
@@ -103,20 +104,6 @@ def fill_absent(family: str, steps: pl.DataFrame) -> pl.DataFrame:
             )
         exprs.append(expr.alias(name))
     return steps.with_columns(exprs) if exprs else steps
-
-
-def usable_episodes(spec: Any, store_path: str | Path) -> np.ndarray:
-    """Store episode ids the env uses as egos; the env's own IclpipeError for a store of the
-    wrong kind, a store without usable ego tracks, or one it cannot read."""
-    if spec.family == "highd":
-        from iclpipe.envs.highd_replay import HighDEnvParams, load_traffic
-
-        return np.asarray(load_traffic(HighDEnvParams(store=str(store_path))).ego_episode)
-    if spec.family == "exid":
-        from iclpipe.envs.exid_lane import ExiDEnvParams, load_lane_changes
-
-        return np.asarray(load_lane_changes(ExiDEnvParams(store=str(store_path))).ego_episode)
-    raise IclpipeError(f"{spec.id} is not a driving env", "use HighDCarFollowing or ExiDLaneChange")
 
 
 def prepare_driving_expert(

@@ -50,10 +50,10 @@ from iclpipe.constraints.trajectories import (
     discounted_costs,
     mixture_costs,
 )
+from iclpipe.envs.grid import MetricGrid
 from iclpipe.envs.registry import EnvSpec, get_spec
 from iclpipe.errors import IclpipeError
 from iclpipe.metrics.evaluate import evaluate, fresh_episodes
-from iclpipe.metrics.grid import MetricGrid
 from iclpipe.metrics.nad import Combine
 from iclpipe.rl.policies import RolloutPolicy
 from iclpipe.rl.ppo import DRIVING_PPO
@@ -233,7 +233,7 @@ class IclParams:
     - highD: PPO with rl.ppo.DRIVING_PPO's settings, 6 iterations x 30 epochs and a start
       at 1e-3: at 25 Hz one acceleration moves the return very little, and with beta 0.1 the
       expert's per-step cost budget is about beta (1 - gamma).
-    - IPCL (ipcl.learn_ipcl) uses PPO with the PCRL hook wherever it uses PPO.
+    - IPCL (learn_ipcl) uses PPO with the PCRL hook wherever it uses PPO.
 
     docs/reproduction.md holds the measurements behind each choice; CHANGELOG.md the history.
     """
@@ -542,7 +542,7 @@ def learn_icl(
 ) -> IclResult:
     """Run ICL on the expert's steps (a trajectory store's steps table) and return the result.
 
-    With `ipcl` settings this is IPCL (Algorithm 5; call it through `ipcl.learn_ipcl`): PCRL
+    With `ipcl` settings this is IPCL (Algorithm 5; call it through `learn_ipcl`): PCRL
     instead of PPO-penalty's projection and the smooth-indicator adjustment loss.
     Deterministic on CPU: every random draw comes from generators seeded by params.seed.
     """
@@ -748,3 +748,42 @@ def _method_name(p: IclParams) -> str:
     if p.adjustment != "penalty":
         name += f"+{p.adjustment}"
     return name
+
+
+def learn_ipcl(
+    params: IclParams,
+    expert_steps: pl.DataFrame,
+    settings: IpclSettings | None = None,
+    *,
+    on_iteration: Callable[[dict[str, Any]], None] | None = None,
+) -> IclResult:
+    """Run IPCL on the expert's steps; same outputs (and metrics keys) as `learn_icl`.
+
+    `params.delta` (or settings.delta, or the env's) is the probability level; IPCL needs one.
+    """
+    settings = settings or IpclSettings()
+    delta = settings.delta if settings.delta is not None else params.delta
+    if delta is None:
+        delta = params.spec.delta
+    if delta is None:
+        raise IclpipeError(
+            f"{params.env_id} has no default delta for IPCL", "pass --delta in (0, 1)"
+        )
+    if params.beta_delta != "off":
+        raise IclpipeError(
+            "IPCL learns with beta itself, not beta(1 - delta)", "leave beta_delta off for IPCL"
+        )
+    # The thesis code's IPCL added 1e-3 to every saved policy's weight so none drops out of the mixture.
+    offset = params.mixture_offset if params.mixture_offset > 0 else 1e-3
+    # The constraint starts at IPCL's own starting value, not ICL's family default.
+    return learn_icl(
+        replace(
+            params,
+            delta=delta,
+            mixture_offset=offset,
+            initial_cost=settings.start(params.spec.family),
+        ),
+        expert_steps,
+        on_iteration=on_iteration,
+        ipcl=replace(settings, delta=delta),
+    )

@@ -26,11 +26,10 @@ learned constraint; the IPCL tables combine CartPole's per-action NAD by their m
 from __future__ import annotations
 
 from collections.abc import Callable
-from dataclasses import dataclass, replace
-from typing import TYPE_CHECKING, Any
+from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 import numpy as np
-import polars as pl
 import torch
 
 from iclpipe.constraints.losses import (
@@ -44,8 +43,8 @@ from iclpipe.errors import IclpipeError
 from iclpipe.rl.buffers import EpisodeBatch
 from iclpipe.rl.policies import CategoricalPolicy, GaussianPolicy, Policy
 
-if TYPE_CHECKING:  # icl.py imports this module lazily; avoid the cycle
-    from iclpipe.constraints.icl import IclParams, IclResult
+if TYPE_CHECKING:
+    pass
 
 
 INITIAL_COST: dict[str, float] = {"cartpole": 0.02}
@@ -200,44 +199,3 @@ def pcrl_hook(
         return pcrl_feasibility_loss(logp_sums, jc_t, jc_hat, beta, settings.eps)
 
     return hook
-
-
-def learn_ipcl(
-    params: IclParams,
-    expert_steps: pl.DataFrame,
-    settings: IpclSettings | None = None,
-    *,
-    on_iteration: Callable[[dict[str, Any]], None] | None = None,
-) -> IclResult:
-    """Run IPCL on the expert's steps; same outputs (and metrics keys) as `learn_icl`.
-
-    `params.delta` (or settings.delta, or the env's) is the probability level; IPCL needs one.
-    """
-    from iclpipe.constraints.icl import learn_icl
-
-    settings = settings or IpclSettings()
-    delta = settings.delta if settings.delta is not None else params.delta
-    if delta is None:
-        delta = params.spec.delta
-    if delta is None:
-        raise IclpipeError(
-            f"{params.env_id} has no default delta for IPCL", "pass --delta in (0, 1)"
-        )
-    if params.beta_delta != "off":
-        raise IclpipeError(
-            "IPCL learns with beta itself, not beta(1 - delta)", "leave beta_delta off for IPCL"
-        )
-    # The thesis code's IPCL added 1e-3 to every saved policy's weight so none drops out of the mixture.
-    offset = params.mixture_offset if params.mixture_offset > 0 else 1e-3
-    # The constraint starts at IPCL's own starting value, not ICL's family default.
-    return learn_icl(
-        replace(
-            params,
-            delta=delta,
-            mixture_offset=offset,
-            initial_cost=settings.start(params.spec.family),
-        ),
-        expert_steps,
-        on_iteration=on_iteration,
-        ipcl=replace(settings, delta=delta),
-    )

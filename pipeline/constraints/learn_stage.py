@@ -367,7 +367,7 @@ def learn(
         result: Any = learn_baseline(params.method, params, env_id, features, steps, env_kwargs)
         run_params = result.params
     elif params.method == "ipcl":
-        from iclpipe.constraints.ipcl import learn_ipcl
+        from iclpipe.constraints.icl import learn_ipcl
 
         result = learn_ipcl(icl_params, steps, ipcl_settings, on_iteration=on_iteration)
     else:

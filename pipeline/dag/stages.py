@@ -58,10 +58,10 @@ REGISTRY: dict[str, StageEntry] = {
         "iclpipe.dag.aggregate:aggregate", summary="mean ± std table over a matrix of runs"
     ),
     "synth-highd": StageEntry(
-        "iclpipe.ingest.synthetic_highd:synth_highd", summary="synthetic highD-format recordings"
+        "iclpipe.demos.synthetic_highd:synth_highd", summary="synthetic highD-format recordings"
     ),
     "synth-exid": StageEntry(
-        "iclpipe.ingest.synthetic_exid:synth_exid", summary="synthetic exiD-format recordings"
+        "iclpipe.demos.synthetic_exid:synth_exid", summary="synthetic exiD-format recordings"
     ),
     "ingest-highd": StageEntry(
         "iclpipe.ingest.highd:ingest_highd", summary="highD recordings -> trajectory store"
@@ -76,7 +76,7 @@ REGISTRY: dict[str, StageEntry] = {
         "iclpipe.ingest.mcap_export:export_mcap", summary="trajectory store -> MCAP file"
     ),
     "ingest-rollouts": StageEntry(
-        "iclpipe.ingest.rollouts:ingest_rollouts", summary="policy rollouts -> trajectory store"
+        "iclpipe.demos.rollouts:ingest_rollouts", summary="policy rollouts -> trajectory store"
     ),
     "select-features": StageEntry(
         "iclpipe.features.selection:select_features", summary="rank constraint features"

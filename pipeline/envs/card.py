@@ -32,6 +32,7 @@ import gymnasium as gym
 import numpy as np
 
 from iclpipe import schemas
+from iclpipe.envs.grid import MetricGrid
 from iclpipe.envs.registry import register_spec
 from iclpipe.envs.spec import (
     ColumnCost,
@@ -43,7 +44,6 @@ from iclpipe.envs.spec import (
     card_spec,
 )
 from iclpipe.errors import IclpipeError
-from iclpipe.metrics.grid import MetricGrid
 
 CARD_SCHEMA = "env-card.v1.json"
 """The JSON Schema of an env card, in `iclpipe.schemas`."""

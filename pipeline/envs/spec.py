@@ -15,8 +15,8 @@ from typing import Any, Literal
 
 import numpy as np
 
+from iclpipe.envs.grid import Axis, MetricGrid, family_grid
 from iclpipe.errors import IclpipeError
-from iclpipe.metrics.grid import Axis, MetricGrid, family_grid
 
 # "highd" and "exid" are the data-driven replay envs (pipeline/envs/highd_replay.py, exid_lane.py);
 # "card" is any Gymnasium env described by an env card (pipeline/envs/card.py).

@@ -21,7 +21,7 @@ otherwise it is ICL's default for the env.
 On the driving envs (HighDCarFollowing, ExiDLaneChange) the env is built from a highD/exiD
 store, `env_store` (default: the store the expert's rollouts were driven in, from the expert
 store's provenance). The expert store holds the recorded drivers' replays
-(`iclpipe.constraints.driving_data`), read with absent values filled as the env fills them;
+(`iclpipe.demos.driving`), read with absent values filled as the env fills them;
 each round's agent drives the same egos as the nominal store's agent, and its rows are written
 as that store writes them (absent values null).
 """
@@ -136,7 +136,7 @@ def _driving_round(
     import torch
 
     from iclpipe.constraints.driving import filled_steps
-    from iclpipe.constraints.driving_data import policy_rollouts, rollout_egos
+    from iclpipe.envs.drive import policy_rollouts, rollout_egos
     from iclpipe.store import Store
 
     source = env_store(params)

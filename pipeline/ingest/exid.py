@@ -27,15 +27,15 @@ import polars as pl
 
 from iclpipe.errors import IclpipeError
 from iclpipe.ingest.csv_checks import Column, columns, error_at, float_lists, read_csv_strict
-from iclpipe.ingest.highd import Converted, check_tracks, ingest_recordings
-from iclpipe.ingest.lanelet2 import LaneletMap, project, read_lanelet_map, utm_zone
-from iclpipe.ingest.recordings import RecordingFiles, discover
-from iclpipe.ingest.synthetic_exid import (
+from iclpipe.ingest.exid_format import (
     MULTI_COLUMNS,
     RECORDING_META_COLUMNS,
     TRACKS_COLUMNS,
     TRACKS_META_COLUMNS,
 )
+from iclpipe.ingest.highd import Converted, check_tracks, ingest_recordings
+from iclpipe.ingest.lanelet2 import LaneletMap, project, read_lanelet_map, utm_zone
+from iclpipe.ingest.recordings import RecordingFiles, discover
 from iclpipe.provenance import file_records
 from iclpipe.store import EpisodeColumn, Feature, StoreInfo, write_store
 from iclpipe.store.atomic import check_target, input_paths

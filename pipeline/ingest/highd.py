@@ -39,6 +39,11 @@ from iclpipe.ingest.csv_checks import (
     float_lists,
     read_csv_strict,
 )
+from iclpipe.ingest.highd_format import (
+    RECORDING_META_COLUMNS,
+    TRACKS_COLUMNS,
+    TRACKS_META_COLUMNS,
+)
 from iclpipe.ingest.highd_tracks import (
     Runs,
     TrackChecker,
@@ -57,11 +62,6 @@ from iclpipe.ingest.recordings import (
     ordered_map,
     prefetch,
     skipped_entry,
-)
-from iclpipe.ingest.synthetic_highd import (
-    RECORDING_META_COLUMNS,
-    TRACKS_COLUMNS,
-    TRACKS_META_COLUMNS,
 )
 from iclpipe.provenance import file_records
 from iclpipe.store import EpisodeColumn, Feature, StoreBatch, StoreInfo, write_store

@@ -25,7 +25,7 @@ import polars as pl
 
 from iclpipe.errors import IclpipeError
 from iclpipe.ingest.csv_checks import CsvChunks, error_at
-from iclpipe.ingest.synthetic_highd import TRACKS_COLUMNS, TRACKS_META_COLUMNS
+from iclpipe.ingest.highd_format import TRACKS_COLUMNS, TRACKS_META_COLUMNS
 
 _SAME_RECORDING = "the tracks and tracksMeta files must come from the same recording"
 

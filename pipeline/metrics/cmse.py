@@ -1,7 +1,7 @@
 """Constraint mean squared error (thesis eq. 4.23 / 5.22).
 
 CMSE = mean over the grid points of (c_learned(s, a) - c_true(s, a))^2, on the thesis grids
-of Appendix B.3 (`iclpipe.metrics.grid`): gridworld 49 cells, CartPole 49 x-values times 2
+of Appendix B.3 (`iclpipe.envs.grid`): gridworld 49 cells, CartPole 49 x-values times 2
 actions, MuJoCo 101 x-values. Constraints are callables from a float64 feature matrix
 (n, dim), one column per grid axis, to n costs; a learned network is wrapped with
 `ConstraintNet.numpy_fn()`.
@@ -13,8 +13,8 @@ from collections.abc import Callable
 
 import numpy as np
 
+from iclpipe.envs.grid import MetricGrid
 from iclpipe.errors import IclpipeError
-from iclpipe.metrics.grid import MetricGrid
 
 ConstraintFn = Callable[[np.ndarray], np.ndarray]
 """A constraint: float64 inputs (n, dim) -> costs (n,) (or (n, 1))."""

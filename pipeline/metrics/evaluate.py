@@ -17,9 +17,9 @@ import torch
 
 from iclpipe.constraints.network import ConstraintNet
 from iclpipe.constraints.trajectories import PaddedTrajectories, batch_inputs, discounted_costs
+from iclpipe.envs.grid import MetricGrid
 from iclpipe.envs.registry import EnvSpec, make_batched
 from iclpipe.metrics.cmse import cmse
-from iclpipe.metrics.grid import MetricGrid
 from iclpipe.metrics.nad import Combine, nad_on_grid_inputs
 from iclpipe.metrics.satisfaction import satisfaction_probability
 from iclpipe.rl.buffers import EpisodeBatch, collect_episodes

@@ -20,7 +20,7 @@ import numpy as np
 import ot
 from scipy.stats import wasserstein_distance
 
-from iclpipe.metrics.grid import MetricGrid
+from iclpipe.envs.grid import MetricGrid
 
 Combine = Literal["sum", "mean"]
 

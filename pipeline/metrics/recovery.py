@@ -29,8 +29,8 @@ from typing import Any
 import numpy as np
 import polars as pl
 
+from iclpipe.envs.grid import Axis, MetricGrid
 from iclpipe.metrics.cmse import ConstraintFn, cmse, evaluate_on_points
-from iclpipe.metrics.grid import Axis, MetricGrid
 
 UNSAFE_THRESHOLD = 0.5
 """A grid point is unsafe when its cost is at least this."""

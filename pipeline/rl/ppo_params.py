@@ -162,7 +162,7 @@ DRIVING_PPO: dict[str, Any] = {
     "gae_lambda": 0.9,
     "init_log_std": 0.3,
 }
-"""PPOParams fields for the 25 Hz driving envs (the nominal of `constraints.driving_data`, and
+"""PPOParams fields for the 25 Hz driving envs (the nominal of `demos.driving`, and
 ICL's forward step on highD): more and larger minibatches, higher learning rates and GAE, since
 one acceleration there moves the return very little (CHANGELOG.md has the measurements)."""
 

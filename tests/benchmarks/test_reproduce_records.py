@@ -147,7 +147,7 @@ def _fake_mujoco_run(work: Path, cell: str, seed: int, features: list[str]) -> A
 def test_records_keep_the_grid_costs_and_draw_the_figure(tmp_path: Path) -> None:
     import numpy as np
 
-    from iclpipe.metrics.grid import MUJOCO_GRID
+    from iclpipe.envs.grid import MUJOCO_GRID
 
     rt = _module()
     work, records = tmp_path / "work", tmp_path / "records"

@@ -10,9 +10,9 @@ import pytest
 
 from iclpipe.cli.app import run
 from iclpipe.constraints.learn_stage import LearnParams
+from iclpipe.demos.rollouts import RolloutsParams, ingest_rollouts
 from iclpipe.errors import IclpipeError
 from iclpipe.features.selection import FeatureSelectionParams, select_features
-from iclpipe.ingest.rollouts import RolloutsParams, ingest_rollouts
 
 ENV = "iclpipe/GridworldA-v0"
 TINY = ["--iterations", "1", "--rl-epochs", "2", "--adjust-steps", "2"]

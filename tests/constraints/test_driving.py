@@ -20,15 +20,15 @@ from iclpipe.constraints.driving import (
     time_gap_ceiling,
     usable_episodes,
 )
-from iclpipe.constraints.driving_data import DrivingRolloutsParams, driving_rollouts
 from iclpipe.constraints.learn_stage import LearnParams, learn
+from iclpipe.demos.driving import DrivingRolloutsParams, driving_rollouts
+from iclpipe.demos.synthetic_exid import ExiDSynthParams, synth_exid
+from iclpipe.demos.synthetic_highd import HighDSynthParams, synth_highd
 from iclpipe.envs.highway import GAP_ABSENT, THW_ABSENT
 from iclpipe.envs.registry import get_spec, make_batched
 from iclpipe.errors import IclpipeError
 from iclpipe.ingest.exid import ExiDIngestParams, ingest_exid
 from iclpipe.ingest.highd import HighDIngestParams, ingest_highd
-from iclpipe.ingest.synthetic_exid import ExiDSynthParams, synth_exid
-from iclpipe.ingest.synthetic_highd import HighDSynthParams, synth_highd
 from iclpipe.store import Store, StoreBatch, write_store
 
 HIGHD = "iclpipe/HighDCarFollowing-v0"

@@ -11,8 +11,8 @@ import pytest
 import torch
 
 from iclpipe.cli.app import run
-from iclpipe.constraints.icl import IclParams
-from iclpipe.constraints.ipcl import IpclSettings, learn_ipcl, pcrl_hook
+from iclpipe.constraints.icl import IclParams, learn_ipcl
+from iclpipe.constraints.ipcl import IpclSettings, pcrl_hook
 from iclpipe.constraints.network import ConstraintNet
 from iclpipe.envs.registry import get_spec, make_batched
 from iclpipe.errors import IclpipeError

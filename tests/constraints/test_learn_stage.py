@@ -299,7 +299,7 @@ def test_mujoco_run_on_every_feature_draws_its_constraint_along_x(tmp_path: Path
     (its grid is over x alone), NAD over x, and the constraint drawn along x over the final
     policy's data (Figures 6.2/6.3)."""
     from iclpipe.constraints.learn_stage import LearnParams, learn
-    from iclpipe.ingest.rollouts import RolloutsParams, ingest_rollouts
+    from iclpipe.demos.rollouts import RolloutsParams, ingest_rollouts
 
     env = "iclpipe/HalfCheetahConstrainedIPCL-v0"
     store = tmp_path / "expert"

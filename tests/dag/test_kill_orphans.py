@@ -25,8 +25,8 @@ from killtools import Kill, gridworld_expert, has_children, run_and_kill, tempor
 
 from iclpipe.dag import runner
 from iclpipe.dag.spec import load
+from iclpipe.demos.synthetic_highd import HighDSynthParams, synth_highd
 from iclpipe.ingest.highd import HighDIngestParams, ingest_highd
-from iclpipe.ingest.synthetic_highd import HighDSynthParams, synth_highd
 from iclpipe.store import Store
 
 OUTLIVE_LIMIT_S = 5.0

@@ -8,10 +8,10 @@ from typing import Any
 import numpy as np
 import pytest
 
+from iclpipe.demos.synthetic_exid import ExiDSynthParams, synth_exid
+from iclpipe.demos.synthetic_highd import HighDSynthParams, synth_highd
 from iclpipe.ingest.exid import ExiDIngestParams, ingest_exid
 from iclpipe.ingest.highd import HighDIngestParams, ingest_highd
-from iclpipe.ingest.synthetic_exid import ExiDSynthParams, synth_exid
-from iclpipe.ingest.synthetic_highd import HighDSynthParams, synth_highd
 
 
 def assert_random_actions_stay_in_bounds(venv: Any, steps: int, limit: float, seed: int) -> None:

@@ -8,8 +8,8 @@ from __future__ import annotations
 
 from pathlib import Path
 
+from iclpipe.demos.rollouts import RolloutsParams, ingest_rollouts
 from iclpipe.features.selection import FeatureSelectionParams, select_features
-from iclpipe.ingest.rollouts import RolloutsParams, ingest_rollouts
 
 
 def test_ks2st_ranks_row_and_col_before_the_action(tmp_path: Path) -> None:

@@ -7,8 +7,8 @@ from pathlib import Path
 
 import pytest
 
-from iclpipe.ingest.synthetic_exid import ExiDSynthParams, synth_exid
-from iclpipe.ingest.synthetic_highd import HighDSynthParams, synth_highd
+from iclpipe.demos.synthetic_exid import ExiDSynthParams, synth_exid
+from iclpipe.demos.synthetic_highd import HighDSynthParams, synth_highd
 
 HIGHD = HighDSynthParams(recordings=2, vehicles=30, seed=3)
 EXID = ExiDSynthParams(recordings=2, vehicles=30, seed=5)

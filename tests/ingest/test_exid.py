@@ -11,13 +11,13 @@ from driving_data import EXID, copy_tree, exid_root_fixture  # noqa: F401
 
 from iclpipe.cli.app import run
 from iclpipe.ingest.exid import ExiDIngestParams, ingest_exid
-from iclpipe.ingest.lanelet2 import project, read_lanelet_map, utm_forward, utm_inverse, utm_zone
-from iclpipe.ingest.synthetic_exid import (
+from iclpipe.ingest.exid_format import (
     MULTI_COLUMNS,
     RECORDING_META_COLUMNS,
     TRACKS_COLUMNS,
     TRACKS_META_COLUMNS,
 )
+from iclpipe.ingest.lanelet2 import project, read_lanelet_map, utm_forward, utm_inverse, utm_zone
 from iclpipe.provenance import sha256_tree
 from iclpipe.store import Store
 

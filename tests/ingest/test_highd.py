@@ -19,8 +19,8 @@ from iclpipe.ingest.highd import (
     iter_recording,
     parse_recording_meta,
 )
+from iclpipe.ingest.highd_format import RECORDING_META_COLUMNS
 from iclpipe.ingest.recordings import discover, parse_recording_spec
-from iclpipe.ingest.synthetic_highd import RECORDING_META_COLUMNS
 from iclpipe.provenance import sha256_file, sha256_tree
 from iclpipe.store import Store
 

@@ -285,7 +285,7 @@ def test_driving_env_rollouts_need_and_use_the_recorded_store(
 
 def test_nominal_is_the_unconstrained_policy() -> None:
     """The thesis's word is accepted and means the same params (so the same cached step)."""
-    from iclpipe.ingest.rollouts import RolloutsParams
+    from iclpipe.demos.rollouts import RolloutsParams
 
     assert RolloutsParams("GridworldA", policy="nominal") == RolloutsParams(
         "GridworldA", policy="unconstrained"

@@ -8,13 +8,12 @@ import polars as pl
 import pytest
 from driving_data import HIGHD, highd_dir_fixture  # noqa: F401
 
+from iclpipe.demos.synthetic_highd import HighDSynthParams, synth_highd
 from iclpipe.errors import IclpipeError
-from iclpipe.ingest.synthetic_highd import (
+from iclpipe.ingest.highd_format import (
     RECORDING_META_COLUMNS,
     TRACKS_COLUMNS,
     TRACKS_META_COLUMNS,
-    HighDSynthParams,
-    synth_highd,
 )
 
 # Two recordingMeta rows in the layout of the published highD dataset (datasets/README.md); "..."

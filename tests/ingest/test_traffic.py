@@ -8,8 +8,8 @@ import polars as pl
 import pytest
 
 from iclpipe.cli.app import run
+from iclpipe.demos.traffic import Road, TrafficParams, lane_neighbours, simulate
 from iclpipe.errors import IclpipeError
-from iclpipe.ingest.traffic import Road, TrafficParams, lane_neighbours, simulate
 
 
 def test_traffic_has_no_overlaps_and_keeps_its_time_gap() -> None:

@@ -5,10 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from iclpipe.envs.registry import get_spec
-from iclpipe.errors import IclpipeError
-from iclpipe.metrics.cmse import cmse, constraint_on_grid
-from iclpipe.metrics.grid import (
+from iclpipe.envs.grid import (
     CARTPOLE_GRID,
     GRIDWORLD_GRID,
     MUJOCO_GRID,
@@ -16,6 +13,9 @@ from iclpipe.metrics.grid import (
     family_grid,
     get_grid,
 )
+from iclpipe.envs.registry import get_spec
+from iclpipe.errors import IclpipeError
+from iclpipe.metrics.cmse import cmse, constraint_on_grid
 
 
 def test_grid_sizes_match_the_thesis() -> None:

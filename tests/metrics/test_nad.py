@@ -9,7 +9,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from scipy.stats import wasserstein_distance
 
-from iclpipe.metrics.grid import CARTPOLE_GRID, GRIDWORLD_GRID, MUJOCO_GRID
+from iclpipe.envs.grid import CARTPOLE_GRID, GRIDWORLD_GRID, MUJOCO_GRID
 from iclpipe.metrics.nad import emd_cityblock, nad, nad_from_accruals
 
 

@@ -7,8 +7,8 @@ import numpy as np
 import polars as pl
 import pytest
 
+from iclpipe.envs.grid import GRIDWORLD_GRID, Axis, MetricGrid
 from iclpipe.envs.registry import get_spec
-from iclpipe.metrics.grid import GRIDWORLD_GRID, Axis, MetricGrid
 from iclpipe.metrics.recovery import (
     NO_TRUTH,
     NOT_RECOVERED,

@@ -18,9 +18,9 @@ import pytest
 from store_data import ALL_DTYPE_FEATURES, random_steps
 
 from iclpipe.cli.app import run
+from iclpipe.demos.synthetic_highd import HighDSynthParams, synth_highd
 from iclpipe.errors import IclpipeError
 from iclpipe.ingest.highd import HighDIngestParams, ingest_highd
-from iclpipe.ingest.synthetic_highd import HighDSynthParams, synth_highd
 from iclpipe.store import Store, write_store
 from iclpipe.store.atomic import (
     OUTPUT_MARKER,

@@ -22,10 +22,10 @@ import torch
 from iclpipe.constraints.icl import expert_trajectories, true_cost_on
 from iclpipe.constraints.network import ConstraintNet
 from iclpipe.constraints.trajectories import PaddedTrajectories
+from iclpipe.envs.grid import MetricGrid
 from iclpipe.envs.registry import EnvSpec, get_spec
 from iclpipe.errors import IclpipeError
 from iclpipe.metrics.evaluate import evaluate as evaluate_policy
-from iclpipe.metrics.grid import MetricGrid
 from iclpipe.metrics.nad import Combine
 from iclpipe.rl.policies import Policy
 from iclpipe.rl.ppo import PPOParams

@@ -31,6 +31,7 @@ from typing import Any
 import numpy as np
 import polars as pl
 
+from iclpipe.envs.drive import draw_egos, drive, episode_steps
 from iclpipe.errors import IclpipeError
 
 POLICIES = ("replay", "unconstrained", "random")
@@ -66,17 +67,6 @@ class DrivingRolloutsParams:
             )
 
 
-def _egos(spec: Any, store: str, episodes: int, seed: int) -> np.ndarray:
-    """`episodes` of the env's usable egos (all when fewer), drawn with `seed`, sorted. Every
-    policy of one (episodes, seed) drives the same egos, so expert and nominal rows differ by
-    behaviour only, not by which recorded vehicles (lanes, traffic) they start from."""
-    from iclpipe.constraints.driving import usable_episodes
-
-    egos = usable_episodes(spec, store)
-    rng = np.random.default_rng(seed)
-    return np.sort(rng.choice(egos, size=min(episodes, egos.size), replace=False))
-
-
 def _recorded_actions(spec: Any, store: str, chosen: np.ndarray) -> Callable[..., np.ndarray]:
     from iclpipe.store import Store
 
@@ -95,43 +85,6 @@ def _recorded_actions(spec: Any, store: str, chosen: np.ndarray) -> Callable[...
         return np.array([a[min(t, len(a) - 1)] for a in actions])[:, None]
 
     return act
-
-
-def _drive(
-    spec: Any, store: str, chosen: np.ndarray, act: Callable[..., np.ndarray], seed: int
-) -> dict[str, np.ndarray]:
-    """One episode per chosen ego, all lanes at once, actions from act(obs, t)."""
-    from iclpipe.envs.registry import make_batched
-
-    n = len(chosen)
-    venv = make_batched(spec.id, n, seed=seed, autoreset_mode="Disabled", store=store)
-    try:
-        obs, _ = venv.reset(options={"episode": [int(e) for e in chosen]})
-        alive = np.ones(n, dtype=bool)
-        cols: dict[str, list[np.ndarray]] = {
-            k: [] for k in ("obs", "act", "rew", "term", "trunc", "live")
-        }
-        for t in range(spec.horizon):
-            a = np.asarray(act(obs, t), dtype=np.float64).reshape(n, -1)
-            nxt, rew, term, trunc, _ = venv.step(a.astype(np.float32))
-            ended = np.asarray(term, bool) | np.asarray(trunc, bool)
-            last = (t == spec.horizon - 1) & ~ended
-            for k, v in (
-                ("obs", obs),
-                ("act", a),
-                ("rew", np.where(alive, rew, 0.0)),
-                ("term", alive & term),
-                ("trunc", alive & (trunc | last)),
-                ("live", alive.copy()),
-            ):
-                cols[k].append(np.array(v, copy=True))
-            alive &= ~ended
-            obs = nxt
-            if not alive.any():
-                break
-    finally:
-        venv.close()
-    return {k: np.stack(v, axis=1) for k, v in cols.items()}
 
 
 def _policy(
@@ -170,55 +123,6 @@ def _policy(
     return (lambda obs, t: sample(obs, np.full(len(obs), t))), settings
 
 
-def episode_steps(spec: Any, data: dict[str, np.ndarray], i: int) -> pl.DataFrame:
-    """Episode i of `_drive`'s output as store rows: episode, step, t, every state and action
-    feature, reward and the end flags; absent values null, as ingest writes them."""
-    states = [f for f in spec.features if f.role == "state"]
-    acts = [f for f in spec.features if f.role == "action"]
-    n = int(data["live"][i].sum())
-    frame: dict[str, Any] = {
-        "episode": np.full(n, i, dtype=np.int64),
-        "step": np.arange(n, dtype=np.int64),
-        "t": np.arange(n) * float(spec.dt),
-    }
-    for k, f in enumerate(states):
-        frame[f.name] = data["obs"][i, :n, k]
-    for k, f in enumerate(acts):
-        frame[f.name] = data["act"][i, :n, k].astype(np.float64)
-    frame["reward"] = data["rew"][i, :n].astype(np.float64)
-    frame["terminated"] = data["term"][i, :n].astype(bool)
-    frame["truncated"] = data["trunc"][i, :n].astype(bool)
-    steps = pl.DataFrame(frame).with_columns(
-        [pl.col(c.name).cast(pl.Int64) for c in states if c.dtype == "int64"]
-        + [(pl.col(c.name) != 0) for c in states if c.dtype == "bool"]
-    )
-    # Placeholders (gap 200 m where no vehicle is ahead) become nulls, as in ingest.
-    return steps.with_columns(
-        [
-            pl.when(pl.col(f.absent_unless)).then(pl.col(f.name)).otherwise(None).alias(f.name)
-            for f in states
-            if f.absent_unless is not None
-        ]
-    )
-
-
-def policy_rollouts(
-    spec: Any, store: str, egos: np.ndarray, act: Callable[..., np.ndarray], seed: int
-) -> pl.DataFrame:
-    """Every live step of one episode per ego driven by act(obs, t), as store rows."""
-    data = _drive(spec, store, egos, act, seed)
-    return pl.concat([episode_steps(spec, data, i) for i in range(len(data["live"]))])
-
-
-def rollout_egos(spec: Any, nominal_info: Any, store: str, count: int, seed: int) -> np.ndarray:
-    """The egos a nominal store drove (from its provenance), else `count` usable ones."""
-    training = nominal_info.provenance.get("parameters", {}).get("training") or {}
-    egos = training.get("episodes")
-    if isinstance(egos, list) and egos:
-        return np.asarray(egos, dtype=np.int64)
-    return _egos(spec, store, count, seed)
-
-
 def driving_rollouts(params: DrivingRolloutsParams, out: Path, *, force: bool = False) -> Any:
     """Write the chosen policy's trajectories in the driving env as a trajectory store."""
     from iclpipe.envs.registry import get_spec, resolve_env_id
@@ -233,9 +137,9 @@ def driving_rollouts(params: DrivingRolloutsParams, out: Path, *, force: bool = 
             f"{spec.id} is not a driving env",
             "use iclpipe/HighDCarFollowing-v0 or iclpipe/ExiDLaneChange-v0",
         )
-    chosen = _egos(spec, params.store, params.episodes, params.seed)
+    chosen = draw_egos(spec, params.store, params.episodes, params.seed)
     act, settings = _policy(spec, params, chosen)
-    data = _drive(spec, params.store, chosen, act, params.seed)
+    data = drive(spec, params.store, chosen, act, params.seed)
     settings["episodes"] = [int(e) for e in chosen]
 
     def batches() -> Any:

@@ -1,6 +1,6 @@
 """Synthetic highD recordings, byte-compatible with the official CSV format.
 
-Each recording is one run of the IDM/MOBIL model (`iclpipe.ingest.traffic`) on two
+Each recording is one run of the IDM/MOBIL model (`iclpipe.demos.traffic`) on two
 carriageways: direction 1 (upper lanes, driving towards -x) and direction 2 (lower lanes,
 towards +x). The files follow the official layout of the highD dataset's format description
 exactly (datasets/README.md lists the files): `NN_recordingMeta.csv`, `NN_tracksMeta.csv`,
@@ -24,8 +24,7 @@ from typing import Any
 import numpy as np
 import polars as pl
 
-from iclpipe.errors import IclpipeError
-from iclpipe.ingest.traffic import (
+from iclpipe.demos.traffic import (
     TRUCK,
     Road,
     TrafficParams,
@@ -33,72 +32,16 @@ from iclpipe.ingest.traffic import (
     lane_neighbours,
     simulate,
 )
+from iclpipe.errors import IclpipeError
+from iclpipe.ingest.highd_format import (
+    RECORDING_META_COLUMNS,
+    TRACKS_COLUMNS,
+    TRACKS_META_COLUMNS,
+)
 from iclpipe.provenance import code_version
 from iclpipe.store.atomic import atomic_dir
 
 FRAME_RATE = 25
-TRACKS_COLUMNS = [
-    "frame",
-    "id",
-    "x",
-    "y",
-    "width",
-    "height",
-    "xVelocity",
-    "yVelocity",
-    "xAcceleration",
-    "yAcceleration",
-    "frontSightDistance",
-    "backSightDistance",
-    "dhw",
-    "thw",
-    "ttc",
-    "precedingXVelocity",
-    "precedingId",
-    "followingId",
-    "leftPrecedingId",
-    "leftAlongsideId",
-    "leftFollowingId",
-    "rightPrecedingId",
-    "rightAlongsideId",
-    "rightFollowingId",
-    "laneId",
-]
-TRACKS_META_COLUMNS = [
-    "id",
-    "width",
-    "height",
-    "initialFrame",
-    "finalFrame",
-    "numFrames",
-    "class",
-    "drivingDirection",
-    "traveledDistance",
-    "minXVelocity",
-    "maxXVelocity",
-    "meanXVelocity",
-    "minDHW",
-    "minTHW",
-    "minTTC",
-    "numLaneChanges",
-]
-RECORDING_META_COLUMNS = [
-    "id",
-    "frameRate",
-    "locationId",
-    "speedLimit",
-    "month",
-    "weekDay",
-    "startTime",
-    "duration",
-    "totalDrivenDistance",
-    "totalDrivenTime",
-    "numVehicles",
-    "numCars",
-    "numTrucks",
-    "upperLaneMarkings",
-    "lowerLaneMarkings",
-]
 _WEEKDAYS = ("Mon", "Tue", "Wed", "Thu", "Fri", "Sat", "Sun")
 
 

@@ -260,10 +260,10 @@ def _driving(spec: Any, params: RolloutsParams, out: Path, force: bool) -> Store
     """Rollouts in an env built from a recorded store: the expert is the recording replayed.
 
     The driving envs replay other vehicles from a highD/exiD store, so they need that store;
-    `iclpipe.constraints.driving_data` drives its egos (replay, random, or the unconstrained
+    `iclpipe.demos.driving` drives its egos (replay, random, or the unconstrained
     PPO nominal of chapter 6) and writes the store with the env's features.
     """
-    from iclpipe.constraints.driving_data import DrivingRolloutsParams, driving_rollouts
+    from iclpipe.demos.driving import DrivingRolloutsParams, driving_rollouts
 
     if params.store is None:
         raise IclpipeError(

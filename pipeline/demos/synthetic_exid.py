@@ -27,9 +27,7 @@ from typing import Any
 import numpy as np
 import polars as pl
 
-from iclpipe.errors import IclpipeError
-from iclpipe.ingest.lanelet2 import utm_forward, utm_inverse, utm_zone
-from iclpipe.ingest.traffic import (
+from iclpipe.demos.traffic import (
     TRUCK,
     Road,
     TrafficParams,
@@ -37,87 +35,17 @@ from iclpipe.ingest.traffic import (
     lane_neighbours,
     simulate,
 )
+from iclpipe.errors import IclpipeError
+from iclpipe.ingest.exid_format import (
+    RECORDING_META_COLUMNS,
+    TRACKS_COLUMNS,
+    TRACKS_META_COLUMNS,
+)
+from iclpipe.ingest.lanelet2 import utm_forward, utm_inverse, utm_zone
 from iclpipe.provenance import code_version
 from iclpipe.store.atomic import atomic_dir
 
 FRAME_RATE = 25
-TRACKS_COLUMNS = [
-    "recordingId",
-    "trackId",
-    "frame",
-    "trackLifetime",
-    "xCenter",
-    "yCenter",
-    "heading",
-    "width",
-    "length",
-    "xVelocity",
-    "yVelocity",
-    "xAcceleration",
-    "yAcceleration",
-    "lonVelocity",
-    "latVelocity",
-    "lonAcceleration",
-    "latAcceleration",
-    "traveledDistance",
-    "latLaneCenterOffset",
-    "laneWidth",
-    "laneletId",
-    "laneChange",
-    "lonLaneletPos",
-    "laneletLength",
-    "leadDHW",
-    "leadDV",
-    "leadTHW",
-    "leadTTC",
-    "leadId",
-    "rearId",
-    "leftLeadId",
-    "leftRearId",
-    "leftAlongsideId",
-    "rightLeadId",
-    "rightRearId",
-    "rightAlongsideId",
-    "odrRoadId",
-    "odrSectionNo",
-    "odrLaneId",
-]
-TRACKS_META_COLUMNS = [
-    "recordingId",
-    "trackId",
-    "initialFrame",
-    "finalFrame",
-    "numFrames",
-    "width",
-    "length",
-    "class",
-]
-RECORDING_META_COLUMNS = [
-    "recordingId",
-    "locationId",
-    "frameRate",
-    "speedLimit",
-    "weekday",
-    "startTime",
-    "duration",
-    "numTracks",
-    "numVehicles",
-    "numVRUs",
-    "latLocation",
-    "lonLocation",
-    "xUtmOrigin",
-    "yUtmOrigin",
-    "orthoPxToMeter",
-]
-MULTI_COLUMNS = (
-    "latLaneCenterOffset",
-    "laneWidth",
-    "laneletId",
-    "lonLaneletPos",
-    "laneletLength",
-    "leftAlongsideId",
-    "rightAlongsideId",
-)
 _SEGMENT = 100.0
 _SEGMENTS = 4
 _ACCEL_SEGMENTS = 2
