@@ -17,7 +17,8 @@ import typer
 from rich.markup import escape
 
 import iclpipe.cli.commands  # noqa: F401 - registers every command on the groups
-from iclpipe import __version__
+from iclpipe import __version__, progress
+from iclpipe.cli import console
 from iclpipe.cli.console import err
 from iclpipe.cli.groups import app
 from iclpipe.errors import IclpipeError, from_os_error
@@ -35,6 +36,7 @@ def _version(value: bool) -> None:
 
 @app.callback()
 def _root(
+    ctx: typer.Context,
     version: Annotated[
         bool,
         typer.Option(
@@ -44,10 +46,20 @@ def _root(
     debug: Annotated[
         bool, typer.Option("--debug", help="Show Python tracebacks for errors.")
     ] = False,
+    quiet: Annotated[
+        bool,
+        typer.Option(
+            "--quiet",
+            "-q",
+            help="No progress on stderr (bars on a terminal, else a line every 10 s).",
+        ),
+    ] = False,
 ) -> None:
     """Learn behavioural constraints from demonstrations."""
     global _debug
     _debug = debug
+    console.quiet = quiet
+    ctx.with_resource(progress.reporting(console.progress_reporter(quiet)))
 
 
 def run(argv: list[str] | None = None) -> int:

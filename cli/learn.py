@@ -8,6 +8,7 @@ from typing import Annotated, Any
 
 import typer
 
+from iclpipe.cli import console
 from iclpipe.cli.console import err, print_json
 from iclpipe.cli.groups import app
 from iclpipe.errors import IclpipeError
@@ -266,7 +267,9 @@ def learn_cmd(
         params,
         out,
         force=force,
-        on_iteration=lambda r: err.print(iteration_line(r), soft_wrap=True),
+        on_iteration=None
+        if console.quiet
+        else lambda r: err.print(iteration_line(r), soft_wrap=True),
     )
     if json_out:
         from iclpipe.metrics.recovery import verdict_text

@@ -15,7 +15,14 @@ ROOT = Path(__file__).resolve().parents[1]
 FOLDERS = {"pipeline": "iclpipe", "cli": "iclpipe.cli", "schemas": "iclpipe.schemas"}
 
 LAYERS: tuple[tuple[str, ...], ...] = (
-    ("iclpipe", "iclpipe.errors", "iclpipe.schemas", "iclpipe.provenance", "iclpipe.workers"),
+    (
+        "iclpipe",
+        "iclpipe.errors",
+        "iclpipe.schemas",
+        "iclpipe.provenance",
+        "iclpipe.progress",
+        "iclpipe.workers",
+    ),
     ("iclpipe.store",),
     ("iclpipe.ingest", "iclpipe.envs"),
     ("iclpipe.rl",),

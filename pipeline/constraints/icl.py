@@ -31,6 +31,7 @@ import numpy as np
 import polars as pl
 import torch
 
+from iclpipe import progress
 from iclpipe.constraints.density import CountDensity, Density
 from iclpipe.constraints.flow import fit_flow
 from iclpipe.constraints.forward_rl import dp_policy, lp_policy, ppo_policy, soft_policy_under
@@ -607,116 +608,127 @@ def _learn(
         with torch.no_grad():
             return constraint(torch.from_numpy(x)).double().numpy()
 
-    for iteration in range(p.iterations):
-        t0 = time.perf_counter()
-        # --- constrained RL: a fresh policy under the current constraint ---
-        rl_seed = p.seed * 1000 + iteration
-        rl_final: dict[str, float | None]
-        if p.rl_algorithm == "lp":
-            policy, rl_cost, rl_return = lp_policy(spec, constraint, columns, learning_beta)
-            snapshots = [policy]
-            rl_final = {"rl_final_mean_cost": rl_cost, "rl_final_mean_return": rl_return}
-        elif p.rl_algorithm == "dp":
-            policy, rl_cost, rl_return = dp_policy(spec, constraint, columns, learning_beta)
-            snapshots = [policy]
-            rl_final = {"rl_final_mean_cost": rl_cost, "rl_final_mean_return": rl_return}
-        elif p.rl_algorithm == "soft":
-            policy, rl_cost, rl_return = soft_policy_under(
-                spec, constraint, columns, learning_beta, p.soft_temperature, p.soft_step_penalty
-            )
-            snapshots = [policy]
-            rl_final = {"rl_final_mean_cost": rl_cost, "rl_final_mean_return": rl_return}
-        else:
-            policy, snapshots, rl_final = ppo_policy(
-                p, spec, rl_seed, learning_beta, gamma, constraint, columns, cost_fn, ipcl
-            )
-        weights = [mixture.add(s, rollout(s, p.mixture_trajectories, rng)) for s in snapshots]
-
-        # --- constraint adjustment ---
-        if p.fresh_optimizer:
-            # A new problem each iteration (a new mixture): Adam's moment estimates from the
-            # last one, often dominated by the first adjustment's large expert-hinge gradients,
-            # would otherwise shrink every step of this one for hundreds of steps.
-            optimizer = torch.optim.Adam(constraint.parameters(), lr=p.constraint_lr)
-        losses = []
-        for _ in range(p.adjust_outer):
-            sample = mixture.sample(p.mixture_trajectories, rollout, rng)
-            # mixture_points "novel": raise the cost only on the points unlike the expert's.
-            novel = None
-            if p.mixture_points == "novel":
-                novel = mixture.novel_points(sample.trajectories)
-            for _ in range(p.adjust_inner):
-                # With a cap, a mixture trajectory's cost is raised only until it is
-                # infeasible enough (mixture_cap * beta), in every loss.
-                jc_mix = mixture_costs(
+    label = "IPCL" if ipcl is not None else "ICL"
+    with progress.task(f"{label} iterations", total=p.iterations, unit="iterations") as bar:
+        for iteration in range(p.iterations):
+            t0 = time.perf_counter()
+            # --- constrained RL: a fresh policy under the current constraint ---
+            rl_seed = p.seed * 1000 + iteration
+            rl_final: dict[str, float | None]
+            if p.rl_algorithm == "lp":
+                policy, rl_cost, rl_return = lp_policy(spec, constraint, columns, learning_beta)
+                snapshots = [policy]
+                rl_final = {"rl_final_mean_cost": rl_cost, "rl_final_mean_return": rl_return}
+            elif p.rl_algorithm == "dp":
+                policy, rl_cost, rl_return = dp_policy(spec, constraint, columns, learning_beta)
+                snapshots = [policy]
+                rl_final = {"rl_final_mean_cost": rl_cost, "rl_final_mean_return": rl_return}
+            elif p.rl_algorithm == "soft":
+                policy, rl_cost, rl_return = soft_policy_under(
+                    spec,
                     constraint,
-                    sample.trajectories,
-                    gamma,
-                    novel,
-                    float(p.mixture_cap) * learning_beta if p.mixture_cap else None,
+                    columns,
+                    learning_beta,
+                    p.soft_temperature,
+                    p.soft_step_penalty,
                 )
-                jc_expert = discounted_costs(constraint, expert, gamma)
-                if ipcl is not None:
-                    assert ipcl.delta is not None
-                    loss = ipcl_adjustment_loss(
-                        jc_mix,
-                        sample.weights,
-                        jc_expert,
-                        learning_beta,
-                        ipcl.delta,
-                        ipcl.alpha,
-                        ipcl.eps,
-                    )
-                elif p.adjustment == "penalty":
-                    loss = icl_adjustment_loss(
-                        jc_mix, sample.weights, jc_expert, learning_beta, p.penalty, p.hinge
-                    )
-                else:
-                    loss = icl_lagrangian_loss(
-                        jc_mix, sample.weights, jc_expert, learning_beta, multiplier
-                    )
-                optimizer.zero_grad()
-                loss.backward()
-                optimizer.step()
-                if p.adjustment == "lagrangian":
-                    multiplier = update_multiplier(
-                        multiplier, float(jc_expert.detach().mean()), learning_beta, p.multiplier_lr
-                    )
-                losses.append(float(loss.detach()))
+                snapshots = [policy]
+                rl_final = {"rl_final_mean_cost": rl_cost, "rl_final_mean_return": rl_return}
+            else:
+                policy, snapshots, rl_final = ppo_policy(
+                    p, spec, rl_seed, learning_beta, gamma, constraint, columns, cost_fn, ipcl
+                )
+            weights = [mixture.add(s, rollout(s, p.mixture_trajectories, rng)) for s in snapshots]
 
-        # --- evaluation of this iteration's policy under the adjusted constraint ---
-        record = evaluate(
-            spec,
-            policy,
-            constraint,
-            expert,
-            features,
-            columns,
-            beta,
-            gamma,
-            grid,
-            true_cost,
-            p.eval_episodes,
-            int(rng.integers(0, 2**31 - 1)),
-            env_kwargs,
-            p.nad_combine,
-        )
-        record.update(
-            {
-                "iteration": iteration + 1,
-                "mixture_weights": weights,
-                "adjust_loss_first": losses[0],
-                "adjust_loss_last": losses[-1],
-                "multiplier": multiplier,
-                **rl_final,
-                "seconds": time.perf_counter() - t0,
-            }
-        )
-        history.append(record)
-        if on_iteration is not None:
-            on_iteration(record)
-        if record["nad"] is not None and record["nad"] <= p.nad_tolerance:
-            break
+            # --- constraint adjustment ---
+            if p.fresh_optimizer:
+                # A new problem each iteration (a new mixture): Adam's moment estimates from the
+                # last one, often dominated by the first adjustment's large expert-hinge gradients,
+                # would otherwise shrink every step of this one for hundreds of steps.
+                optimizer = torch.optim.Adam(constraint.parameters(), lr=p.constraint_lr)
+            losses = []
+            for _ in range(p.adjust_outer):
+                sample = mixture.sample(p.mixture_trajectories, rollout, rng)
+                # mixture_points "novel": raise the cost only on the points unlike the expert's.
+                novel = None
+                if p.mixture_points == "novel":
+                    novel = mixture.novel_points(sample.trajectories)
+                for _ in range(p.adjust_inner):
+                    # With a cap, a mixture trajectory's cost is raised only until it is
+                    # infeasible enough (mixture_cap * beta), in every loss.
+                    jc_mix = mixture_costs(
+                        constraint,
+                        sample.trajectories,
+                        gamma,
+                        novel,
+                        float(p.mixture_cap) * learning_beta if p.mixture_cap else None,
+                    )
+                    jc_expert = discounted_costs(constraint, expert, gamma)
+                    if ipcl is not None:
+                        assert ipcl.delta is not None
+                        loss = ipcl_adjustment_loss(
+                            jc_mix,
+                            sample.weights,
+                            jc_expert,
+                            learning_beta,
+                            ipcl.delta,
+                            ipcl.alpha,
+                            ipcl.eps,
+                        )
+                    elif p.adjustment == "penalty":
+                        loss = icl_adjustment_loss(
+                            jc_mix, sample.weights, jc_expert, learning_beta, p.penalty, p.hinge
+                        )
+                    else:
+                        loss = icl_lagrangian_loss(
+                            jc_mix, sample.weights, jc_expert, learning_beta, multiplier
+                        )
+                    optimizer.zero_grad()
+                    loss.backward()
+                    optimizer.step()
+                    if p.adjustment == "lagrangian":
+                        multiplier = update_multiplier(
+                            multiplier,
+                            float(jc_expert.detach().mean()),
+                            learning_beta,
+                            p.multiplier_lr,
+                        )
+                    losses.append(float(loss.detach()))
+
+            # --- evaluation of this iteration's policy under the adjusted constraint ---
+            record = evaluate(
+                spec,
+                policy,
+                constraint,
+                expert,
+                features,
+                columns,
+                beta,
+                gamma,
+                grid,
+                true_cost,
+                p.eval_episodes,
+                int(rng.integers(0, 2**31 - 1)),
+                env_kwargs,
+                p.nad_combine,
+            )
+            record.update(
+                {
+                    "iteration": iteration + 1,
+                    "mixture_weights": weights,
+                    "adjust_loss_first": losses[0],
+                    "adjust_loss_last": losses[-1],
+                    "multiplier": multiplier,
+                    **rl_final,
+                    "seconds": time.perf_counter() - t0,
+                }
+            )
+            history.append(record)
+            bar.advance(info=iteration_info(record))
+            if on_iteration is not None:
+                on_iteration(record)
+            if record["nad"] is not None and record["nad"] <= p.nad_tolerance:
+                break
 
     assert policy is not None
     last = history[-1]
@@ -748,6 +760,16 @@ def _method_name(p: IclParams) -> str:
     if p.adjustment != "penalty":
         name += f"+{p.adjustment}"
     return name
+
+
+def iteration_info(record: dict[str, Any]) -> str:
+    """An iteration's record as a progress bar's text: the metrics it has."""
+    parts = []
+    for key in ("cmse", "iou", "nad", "satisfaction"):
+        value = record.get(key)
+        if isinstance(value, (int, float)):
+            parts.append(f"{key} {value:.3g}")
+    return ", ".join(parts)
 
 
 def learn_ipcl(

@@ -17,6 +17,7 @@ from concurrent.futures import FIRST_COMPLETED, Future, wait
 from dataclasses import asdict, dataclass, field
 from typing import Any, Literal
 
+from iclpipe import progress
 from iclpipe.dag import params as P
 from iclpipe.dag.cache import (
     KeyParts,
@@ -155,6 +156,10 @@ def pipeline_lock(pipeline: Pipeline) -> Iterator[None]:
             fcntl.flock(f.fileno(), fcntl.LOCK_UN)
 
 
+_ENDS = ("cached", "done", "failed", "blocked")
+"""The events that end a step (one progress unit each)."""
+
+
 def run(
     pipeline: Pipeline,
     *,
@@ -165,10 +170,19 @@ def run(
 ) -> RunReport:
     """Run every step that is not finished; raise `IclpipeError` if any step failed."""
     forced = forced_ids(pipeline, force)
-    with pipeline_lock(pipeline):
+    with (
+        pipeline_lock(pipeline),
+        progress.task(f"pipeline {pipeline.name}", len(pipeline.steps), "steps") as bar,
+    ):
+
+        def counted(kind: str, step: Step, info: dict[str, Any]) -> None:
+            if kind in _ENDS:
+                bar.advance(info=f"{step.id} {kind}")
+            on_event(kind, step, info)
+
         ex = make_executor(executor, jobs)
         try:
-            report = _schedule(pipeline, ex, forced, on_event)
+            report = _schedule(pipeline, ex, forced, counted)
         finally:
             ex.close()
     if report.failed:

@@ -34,6 +34,7 @@ from typing import Any, cast
 import numpy as np
 import polars as pl
 
+from iclpipe import progress
 from iclpipe.errors import IclpipeError
 from iclpipe.provenance import file_records
 from iclpipe.rl.soft_vi import DEFAULT_STEP_PENALTY, DEFAULT_TEMPERATURE, SoftSettings
@@ -299,7 +300,10 @@ def _collect(spec: Any, act: Any, count: int, seed: int) -> Any:
 
     venv = make_batched(spec.id, count, seed=seed, autoreset_mode="Disabled")
     try:
-        return collect_episodes(venv, act, count, spec.horizon, seed=seed)
+        with progress.task("rollouts", count, "episodes") as bar:
+            batch = collect_episodes(venv, act, count, spec.horizon, seed=seed)
+            bar.set(count)
+            return batch
     finally:
         venv.close()
 

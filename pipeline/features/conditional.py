@@ -26,6 +26,7 @@ from typing import Any, Literal
 import numpy as np
 from numpy.typing import NDArray
 
+from iclpipe import progress
 from iclpipe.errors import IclpipeError
 from iclpipe.features.ks import KsResult, ks_2samp_many, order_codes
 
@@ -294,38 +295,41 @@ def run_rounds(
         )
     round_no = 0
     stopped: StopReason = "all ranked"
-    while remaining:
-        if len(picks) >= limit:
-            stopped = "limit"
-            break
-        if wanted and wanted <= set(selected):
-            stopped = "until"
-            break
-        if selected:
-            current = sample_nominal(tuple(selected))
-            _check_table(current, features, f"the nominal data for {', '.join(selected)}")
-        scores, n_cells = conditional_scores(
-            expert, current, remaining, selected, discrete, workers=workers
-        )
-        # Smallest p-value, then largest statistic, then listed first.
-        ordered = sorted(
-            remaining, key=lambda f: (scores[f].p_value, -scores[f].statistic, remaining.index(f))
-        )
-        round_no = len(selected) + 1
-        insignificant = stop_above is not None and scores[ordered[0]].p_value > stop_above
-        for name in ordered if insignificant else ordered[:1]:
+    with progress.task("KS2ST rounds", total=limit, unit="features") as bar:
+        while remaining:
             if len(picks) >= limit:
+                stopped = "limit"
                 break
-            res = scores[name]
-            pick = Pick(
-                name, res.statistic, res.p_value, n_cells, round_no, res.n_x, res.n_y, res.exact
+            if wanted and wanted <= set(selected):
+                stopped = "until"
+                break
+            if selected:
+                current = sample_nominal(tuple(selected))
+                _check_table(current, features, f"the nominal data for {', '.join(selected)}")
+            scores, n_cells = conditional_scores(
+                expert, current, remaining, selected, discrete, workers=workers
             )
-            picks.append(pick)
-            if on_pick is not None:
-                on_pick(len(picks), pick)
-            selected.append(name)
-            remaining.remove(name)
-        if insignificant:
-            stopped = "insignificant"
-            break
+            # Smallest p-value, then largest statistic, then listed first.
+            ordered = sorted(
+                remaining,
+                key=lambda f: (scores[f].p_value, -scores[f].statistic, remaining.index(f)),
+            )
+            round_no = len(selected) + 1
+            insignificant = stop_above is not None and scores[ordered[0]].p_value > stop_above
+            for name in ordered if insignificant else ordered[:1]:
+                if len(picks) >= limit:
+                    break
+                res = scores[name]
+                pick = Pick(
+                    name, res.statistic, res.p_value, n_cells, round_no, res.n_x, res.n_y, res.exact
+                )
+                picks.append(pick)
+                bar.advance(info=f"round {round_no}: {name} (p {res.p_value:.2g})")
+                if on_pick is not None:
+                    on_pick(len(picks), pick)
+                selected.append(name)
+                remaining.remove(name)
+            if insignificant:
+                stopped = "insignificant"
+                break
     return Rounds(picks, round_no, stopped)

@@ -25,6 +25,7 @@ from typing import Any
 import numpy as np
 import polars as pl
 
+from iclpipe import progress
 from iclpipe.errors import IclpipeError
 from iclpipe.ingest.csv_checks import Column, columns, error_at, float_lists, read_csv_strict
 from iclpipe.ingest.exid_format import (
@@ -451,21 +452,23 @@ def ingest_exid(params: ExiDIngestParams, out: Path, *, force: bool = False) -> 
         "parameters": asdict(params),
         "skipped": skipped,
     }
-    batches = ingest_recordings(
-        files,
-        partial(convert_recording, params=params, maps=maps),
-        params.jobs,
-        params.skip_bad,
-        inputs,
-        skipped,
-    )
-    return write_store(
-        out,
-        batches,
-        features=FEATURES,
-        provenance=provenance,
-        has_reward=False,
-        has_cost=False,
-        episode_columns=EPISODE_COLUMNS,
-        force=force,
-    )
+    with progress.task("ingest exiD", len(files), "recordings") as bar:
+        batches = ingest_recordings(
+            files,
+            partial(convert_recording, params=params, maps=maps),
+            params.jobs,
+            params.skip_bad,
+            inputs,
+            skipped,
+            bar,
+        )
+        return write_store(
+            out,
+            batches,
+            features=FEATURES,
+            provenance=provenance,
+            has_reward=False,
+            has_cost=False,
+            episode_columns=EPISODE_COLUMNS,
+            force=force,
+        )

@@ -31,6 +31,7 @@ from typing import Any
 import numpy as np
 import polars as pl
 
+from iclpipe import progress
 from iclpipe.errors import IclpipeError
 from iclpipe.ingest.csv_checks import (
     CsvChunks,
@@ -586,10 +587,14 @@ def ingest_recordings(
     skip_bad: bool,
     inputs: list[dict[str, Any]],
     skipped: list[dict[str, Any]],
+    bar: progress.Task,
 ) -> Any:
-    """Batches in recording order with store-wide episode ids; fills `inputs` and `skipped`."""
-    offset = 0
+    """Batches in recording order with store-wide episode ids; fills `inputs` and `skipped`
+    and advances `bar` by one a recording (its text: the rows so far)."""
+    offset = rows = 0
     for rec, result in ordered_map(convert, files, jobs):
+        rows += result.steps.height if isinstance(result, Converted) else 0
+        bar.advance(info=f"{rows:,} rows")
         if isinstance(result, Failed):
             if not skip_bad:
                 raise result.error
@@ -607,7 +612,10 @@ def ingest_recordings(
 
 
 def _stream_recordings(
-    files: list[RecordingFiles], params: HighDIngestParams, inputs: list[dict[str, Any]]
+    files: list[RecordingFiles],
+    params: HighDIngestParams,
+    inputs: list[dict[str, Any]],
+    bar: progress.Task,
 ) -> Iterator[StoreBatch]:
     """Every recording streamed in order, in this process (`--jobs 1` without `--skip-bad`).
 
@@ -628,10 +636,13 @@ def _stream_recordings(
                 yield item
                 del item
 
+    rows = 0
     for out in prefetch(_convert(prefetch(parsed()), batch_rows)):
         if isinstance(out, _Done):
             inputs.extend(out.records)
+            bar.advance(info=f"{rows:,} rows")
         else:
+            rows += out.steps.height
             yield out
 
 
@@ -656,25 +667,27 @@ def ingest_highd(params: HighDIngestParams, out: Path, *, force: bool = False) -
         "parameters": asdict(params),
         "skipped": skipped,
     }
-    batches: Iterator[StoreBatch]
-    if params.jobs == 1 and not params.skip_bad:
-        batches = _stream_recordings(files, params, inputs)
-    else:
-        batches = ingest_recordings(
-            files,
-            partial(convert_recording, params=params),
-            params.jobs,
-            params.skip_bad,
-            inputs,
-            skipped,
+    with progress.task("ingest highD", len(files), "recordings") as bar:
+        batches: Iterator[StoreBatch]
+        if params.jobs == 1 and not params.skip_bad:
+            batches = _stream_recordings(files, params, inputs, bar)
+        else:
+            batches = ingest_recordings(
+                files,
+                partial(convert_recording, params=params),
+                params.jobs,
+                params.skip_bad,
+                inputs,
+                skipped,
+                bar,
+            )
+        return write_store(
+            out,
+            batches,
+            features=FEATURES,
+            provenance=provenance,
+            has_reward=False,
+            has_cost=False,
+            episode_columns=EPISODE_COLUMNS,
+            force=force,
         )
-    return write_store(
-        out,
-        batches,
-        features=FEATURES,
-        provenance=provenance,
-        has_reward=False,
-        has_cost=False,
-        episode_columns=EPISODE_COLUMNS,
-        force=force,
-    )

@@ -44,6 +44,7 @@ import numpy as np
 import torch
 from gymnasium.vector import VectorEnv
 
+from iclpipe import progress
 from iclpipe.envs.registry import EnvSpec, get_spec, make_batched
 from iclpipe.rl.buffers import ActFn, TransitionBuffer, collect_episodes
 from iclpipe.rl.policies import CategoricalPolicy, GaussianPolicy, Policy, ValueNet, obs_scaling
@@ -229,49 +230,51 @@ def _train(
     best: tuple[float, Policy] | None = None
     rollout_policy = copy.deepcopy(policy) if params.keep_best else policy
 
-    for epoch in range(params.epochs):
-        roll = collect(venv, act, params, spec.horizon, epoch, gamma, cost_fn, hooks.reward_fn)
-        cost_to_go = None
-        if params.algorithm == "penalty":
-            cost_to_go = roll.batch.to_go(roll.costs, gamma)
-            feasibility_step(params, nets, feas_opt, roll, cost_to_go, beta, feasibility_loss)
-        if params.algorithm == "lagrangian":
-            # Multiplier first, on the mean episode cost (the code's bug used the reward).
-            step = params.multiplier_lr * (float(roll.jc.mean()) - beta)
-            multiplier = max(0.0, multiplier + step)
-            diagnostics = on_policy_update(params, nets, joint, rng, roll, multiplier, gamma)
-        else:
-            diagnostics = fifo_update(
-                params, nets, joint, rng, buffer, roll, cost_to_go, gamma, beta
-            )
-        record = {
-            "epoch": float(epoch),
-            "mean_return": float(roll.ret.mean()),
-            "mean_cost": float(roll.jc.mean()),
-            "violation_rate": float((roll.jc > beta).mean()),
-            "multiplier": float(multiplier),
-            "steps": float(roll.batch.mask.sum()),
-            **diagnostics,
-        }
-        history.append(record)
-        if params.snapshot_every and (epoch + 1) % params.snapshot_every == 0:
-            snapshots.append((epoch + 1, copy.deepcopy(policy)))
-        if hooks.on_epoch is not None:
-            hooks.on_epoch(epoch, roll.batch, policy)
-        if hooks.on_record is not None:
-            hooks.on_record(record)
-        # Early stopping (keep_best): the policy that produced this epoch's rollouts is the one
-        # evaluated; its copy was taken before the update, so keep the pre-update weights.
-        if (
-            params.keep_best
-            and epoch >= params.keep_best_after
-            and _feasible(roll.jc, beta, params.delta)
-        ):
-            score = float(roll.ret.mean())
-            if best is None or score > best[0]:
-                best = (score, rollout_policy)
-        if params.keep_best:
-            rollout_policy = copy.deepcopy(policy)
+    with progress.task(f"PPO ({params.algorithm})", total=params.epochs, unit="epochs") as bar:
+        for epoch in range(params.epochs):
+            roll = collect(venv, act, params, spec.horizon, epoch, gamma, cost_fn, hooks.reward_fn)
+            cost_to_go = None
+            if params.algorithm == "penalty":
+                cost_to_go = roll.batch.to_go(roll.costs, gamma)
+                feasibility_step(params, nets, feas_opt, roll, cost_to_go, beta, feasibility_loss)
+            if params.algorithm == "lagrangian":
+                # Multiplier first, on the mean episode cost (the code's bug used the reward).
+                step = params.multiplier_lr * (float(roll.jc.mean()) - beta)
+                multiplier = max(0.0, multiplier + step)
+                diagnostics = on_policy_update(params, nets, joint, rng, roll, multiplier, gamma)
+            else:
+                diagnostics = fifo_update(
+                    params, nets, joint, rng, buffer, roll, cost_to_go, gamma, beta
+                )
+            record = {
+                "epoch": float(epoch),
+                "mean_return": float(roll.ret.mean()),
+                "mean_cost": float(roll.jc.mean()),
+                "violation_rate": float((roll.jc > beta).mean()),
+                "multiplier": float(multiplier),
+                "steps": float(roll.batch.mask.sum()),
+                **diagnostics,
+            }
+            history.append(record)
+            bar.advance(info=progress_info(record))
+            if params.snapshot_every and (epoch + 1) % params.snapshot_every == 0:
+                snapshots.append((epoch + 1, copy.deepcopy(policy)))
+            if hooks.on_epoch is not None:
+                hooks.on_epoch(epoch, roll.batch, policy)
+            if hooks.on_record is not None:
+                hooks.on_record(record)
+            # Early stopping (keep_best): the policy that produced this epoch's rollouts is the one
+            # evaluated; its copy was taken before the update, so keep the pre-update weights.
+            if (
+                params.keep_best
+                and epoch >= params.keep_best_after
+                and _feasible(roll.jc, beta, params.delta)
+            ):
+                score = float(roll.ret.mean())
+                if best is None or score > best[0]:
+                    best = (score, rollout_policy)
+            if params.keep_best:
+                rollout_policy = copy.deepcopy(policy)
     return PPOResult(
         policy=best[1] if best is not None else policy,
         value=value,
@@ -280,6 +283,21 @@ def _train(
         multiplier=multiplier,
         kept_best=best is not None,
     )
+
+
+def progress_info(record: dict[str, float]) -> str:
+    """An epoch's record as a progress bar's text: return, cost and the update diagnostics."""
+    parts = [f"return {record['mean_return']:.3g}", f"cost {record['mean_cost']:.3g}"]
+    for key, label in (
+        ("approx_kl", "kl"),
+        ("clip_fraction", "clip"),
+        ("entropy", "entropy"),
+        ("explained_variance", "ev"),
+    ):
+        if record.get(key) is not None:
+            parts.append(f"{label} {record[key]:.3g}")
+    parts.append(f"λ {record['multiplier']:.3g}")
+    return ", ".join(parts)
 
 
 def epoch_summary(record: dict[str, float]) -> dict[str, float | None]:

@@ -25,6 +25,7 @@ import numpy as np
 import polars as pl
 import torch
 
+from iclpipe import progress
 from iclpipe.constraints.baselines.common import (
     STEPS_PER_EPOCH,
     BaselineResult,
@@ -206,51 +207,55 @@ def _learn(p: UaicrlParams, expert_steps: pl.DataFrame) -> BaselineResult:
     history: list[dict[str, Any]] = []
     t0 = time.perf_counter()
     try:
-        for iteration in range(1, p.iterations + 1):
-            rl = forward.train(p.rl_epochs, cost_fn)
-            assert forward.last_batch is not None
-            nominal = nominal_samples(
-                setup, forward.last_batch, forward.policy, p.backward_rollouts, rng, env_kwargs
-            )
-            info = backward_update(
-                constraint,
-                optimizer,
-                expert,
-                nominal,
-                p.backward_iterations,
-                p.forward_kl,
-                p.backward_kl,
-                p.regularization,
-                p.likelihood,
-            )
-            eval_seed = int(rng.integers(0, 2**31 - 1))
-            if not should_evaluate(iteration, p.iterations, p.eval_every):
-                continue
-            record = evaluate(
-                setup,
-                forward.policy,
-                constraint,
-                p.eval_episodes,
-                eval_seed,
-                env_kwargs,
-                p.nad_combine,
-            )
-            record.update(
-                {
-                    "iteration": iteration,
-                    "epochs": forward.epochs_done,
-                    **info,
-                    "multiplier": rl[-1]["multiplier"],
-                    "rl_final_critic_var": rl[-1]["critic_var"],
-                    "rl_final_empirical_var": rl[-1]["empirical_var"],
-                    **{
-                        k: v for k, v in epoch_summary(rl[-1]).items() if k != "rl_final_multiplier"
-                    },
-                    "seconds": time.perf_counter() - t0,
-                }
-            )
-            history.append(record)
-            t0 = time.perf_counter()
+        with progress.task("UAICRL iterations", total=p.iterations, unit="iterations") as bar:
+            for iteration in range(1, p.iterations + 1):
+                rl = forward.train(p.rl_epochs, cost_fn)
+                bar.advance()
+                assert forward.last_batch is not None
+                nominal = nominal_samples(
+                    setup, forward.last_batch, forward.policy, p.backward_rollouts, rng, env_kwargs
+                )
+                info = backward_update(
+                    constraint,
+                    optimizer,
+                    expert,
+                    nominal,
+                    p.backward_iterations,
+                    p.forward_kl,
+                    p.backward_kl,
+                    p.regularization,
+                    p.likelihood,
+                )
+                eval_seed = int(rng.integers(0, 2**31 - 1))
+                if not should_evaluate(iteration, p.iterations, p.eval_every):
+                    continue
+                record = evaluate(
+                    setup,
+                    forward.policy,
+                    constraint,
+                    p.eval_episodes,
+                    eval_seed,
+                    env_kwargs,
+                    p.nad_combine,
+                )
+                record.update(
+                    {
+                        "iteration": iteration,
+                        "epochs": forward.epochs_done,
+                        **info,
+                        "multiplier": rl[-1]["multiplier"],
+                        "rl_final_critic_var": rl[-1]["critic_var"],
+                        "rl_final_empirical_var": rl[-1]["empirical_var"],
+                        **{
+                            k: v
+                            for k, v in epoch_summary(rl[-1]).items()
+                            if k != "rl_final_multiplier"
+                        },
+                        "seconds": time.perf_counter() - t0,
+                    }
+                )
+                history.append(record)
+                t0 = time.perf_counter()
     finally:
         forward.close()
     metrics = final_metrics(
