@@ -498,10 +498,11 @@ def main(argv: list[str] | None = None) -> int:
         help="run seed 1 of every selected cell first, then seed 2, ...",
     )
     ap.add_argument(
-        "--note",
-        action="append",
-        default=[],
-        help="a line to add under the table (e.g. the commands that made the runs)",
+        "--notes",
+        type=Path,
+        default=ROOT / "benchmarks" / "results" / "reproduction" / "notes.md",
+        help="the notes (Markdown) to add under the tables: how the rows were made and what the "
+        "records show (default: the committed notes beside the records)",
     )
     ap.add_argument(
         "--figure",
@@ -666,8 +667,9 @@ def _write(
             "",
             "Runs made at code (host): " + ", ".join(f"{code} ({host})" for code, host in made),
         ]
-    if args.note:
-        lines += ["", *[f"- {n}" for n in args.note]]
+    if args.notes.is_file():
+        text = args.notes.read_text(encoding="utf-8").split("-->", 1)[-1].strip()
+        lines += ["", text]
     args.out.parent.mkdir(parents=True, exist_ok=True)
     args.out.write_text("\n".join(lines) + "\n", encoding="utf-8")
 
