@@ -500,6 +500,11 @@ def _gap_cell(rec: dict[str, Any], speed: str) -> str:
     return (f"**{text}**" if abs(err) <= TOLERANCE else f"{text} (fail)") + f" [{top}]"
 
 
+def _per_seed(rec: dict[str, Any]) -> str:
+    """The record's command with its seed as S (every row of a table ran it so)."""
+    return rec["command"].replace(f"--seed {rec['seed']}", "--seed S")
+
+
 def _seconds(rec: dict[str, Any]) -> str:
     return f"{rec['cpu_seconds']:.0f} s | {rec['wall_seconds']:.0f} s"
 
@@ -530,7 +535,7 @@ def _highd_section(recs: list[dict[str, Any]]) -> list[str]:
             + ("" if first["settings"]["lane_changes"] else ", no lane changes"),
             "",
             f"T = {t:g} s; {_settings_line(first)}.",
-            f"Command: `{first['command']}`",
+            f"Command, for learning seed S: `{_per_seed(first)}`",
             "",
             "| Learning seed | 20 m/s: implied [ceiling] | 30 m/s: implied [ceiling] "
             "| Satisfaction (agent, expert) | Check | CPU | Wall |",
@@ -562,6 +567,8 @@ def _highd_section(recs: list[dict[str, Any]]) -> list[str]:
 
 def _ipcl_section(recs: list[dict[str, Any]]) -> list[str]:
     lines = [
+        "",
+        f"{_settings_line(recs[0])}. Command, for learning seed S: `{_per_seed(recs[0])}`",
         "",
         "| Case | Learning seed | delta | 20 m/s: implied [ceiling] | 30 m/s: implied [ceiling] "
         "| Satisfaction (agent, expert) | CPU | Wall |",
@@ -607,7 +614,7 @@ def _exid_section(recs: list[dict[str, Any]]) -> list[str]:
     first = recs[0]
     lines = [
         "",
-        f"{_settings_line(first)}. Command: `{first['command']}`",
+        f"{_settings_line(first)}. Command, for learning seed S: `{_per_seed(first)}`",
         "",
         "| Quadrant, \\|d\\| in [2, 6] m, \\|v\\| in [0.5, 3] m/s | "
         + " | ".join(f"seed {r['seed']}" for r in recs)

@@ -37,6 +37,7 @@ from gymnasium.vector import AutoresetMode
 from iclpipe.envs.highway import GAP_ABSENT
 from iclpipe.envs.store_replay import (
     BatchedReplayEnv,
+    ReplayFamily,
     ScalarReplayEnv,
     cached,
     open_store,
@@ -272,35 +273,14 @@ class ExiDCore:
 
 
 _FIELDS = "store, recordings, max_start_distance, max_distance, max_steps, min_steps"
-
-
-def _params(store: Any, recordings: Any, options: dict[str, Any]) -> ExiDEnvParams:
-    if store is None:
-        raise IclpipeError(
-            f"{ENV_ID} is built from an exiD store, and none was given",
-            f'pass store=PATH (gymnasium.make("{ENV_ID}", store=PATH)); make one with '
-            "`iclpipe ingest exid DATA_DIR --out PATH`",
-        )
-    recs = (
-        None
-        if recordings is None
-        else tuple(int(r) for r in ([recordings] if isinstance(recordings, int) else recordings))
-    )
-    try:
-        return ExiDEnvParams(store=str(store), recordings=recs, **options)
-    except TypeError as e:
-        raise IclpipeError(
-            f"{ENV_ID}: {e}", f"use the fields of ExiDEnvParams: {_FIELDS}"
-        ) from None
+_FAMILY = ReplayFamily(ENV_ID, ExiDEnvParams, load_lane_changes, ExiDCore, "exiD", _FIELDS, ())
 
 
 def make_exid(
     store: Any = None, recordings: Any = None, seed: int | None = None, **options: Any
 ) -> ScalarReplayEnv:
     """The scalar env (Gymnasium entry point); `seed` seeds the first reset given no seed."""
-    p = _params(store, recordings, options)
-    core = ExiDCore(load_lane_changes(p), p, 1)
-    return ScalarReplayEnv(core, seed=seed)
+    return _FAMILY.make(store, recordings, seed, options)
 
 
 def make_exid_batched(
@@ -311,9 +291,5 @@ def make_exid_batched(
     autoreset_mode: AutoresetMode | str = AutoresetMode.NEXT_STEP,
     **options: Any,
 ) -> BatchedReplayEnv:
-    """`num_envs` lane changes stepped together; lane i agrees with make_exid(seed=seed + i)."""
-    if num_envs < 1:
-        raise IclpipeError(f"num_envs must be >= 1, got {num_envs}", "pass a positive count")
-    p = _params(store, recordings, options)
-    core = ExiDCore(load_lane_changes(p), p, num_envs)
-    return BatchedReplayEnv(core, autoreset_mode, seed)
+    """`num_envs` egos stepped together; lane i agrees exactly with make_exid(seed=seed + i)."""
+    return _FAMILY.make_batched(num_envs, store, recordings, seed, autoreset_mode, options)

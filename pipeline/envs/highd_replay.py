@@ -52,6 +52,7 @@ from gymnasium.vector import AutoresetMode
 from iclpipe.envs.highway import GAP_ABSENT, THW_ABSENT
 from iclpipe.envs.store_replay import (
     BatchedReplayEnv,
+    ReplayFamily,
     ScalarReplayEnv,
     cached,
     open_store,
@@ -485,38 +486,17 @@ class HighDCore:
         return obs, reward, terminated, truncated
 
 
-def _params(store: Any, recordings: Any, options: dict[str, Any]) -> HighDEnvParams:
-    if store is None:
-        raise IclpipeError(
-            f"{ENV_ID} is built from a highD store, and none was given",
-            f'pass store=PATH (gymnasium.make("{ENV_ID}", store=PATH)); make one with '
-            "`iclpipe ingest highd DATA_DIR --out PATH`",
-        )
-    recs = (
-        None
-        if recordings is None
-        else tuple(int(r) for r in ([recordings] if isinstance(recordings, int) else recordings))
-    )
-    if "classes" in options:
-        options = {**options, "classes": tuple(options["classes"])}
-    try:
-        return HighDEnvParams(store=str(store), recordings=recs, **options)
-    except TypeError as e:
-        raise IclpipeError(
-            f"{ENV_ID}: {e}", f"use the fields of HighDEnvParams: {_FIELDS}"
-        ) from None
-
-
 _FIELDS = "store, recordings, max_steps, start_margin, min_steps, near_goal_distance, classes"
+_FAMILY = ReplayFamily(
+    ENV_ID, HighDEnvParams, load_traffic, HighDCore, "highD", _FIELDS, ("classes",)
+)
 
 
 def make_highd(
     store: Any = None, recordings: Any = None, seed: int | None = None, **options: Any
 ) -> ScalarReplayEnv:
     """The scalar env (Gymnasium entry point); `seed` seeds the first reset given no seed."""
-    p = _params(store, recordings, options)
-    core = HighDCore(load_traffic(p), p, 1)
-    return ScalarReplayEnv(core, seed=seed)
+    return _FAMILY.make(store, recordings, seed, options)
 
 
 def make_highd_batched(
@@ -528,8 +508,4 @@ def make_highd_batched(
     **options: Any,
 ) -> BatchedReplayEnv:
     """`num_envs` egos stepped together; lane i agrees exactly with make_highd(seed=seed + i)."""
-    if num_envs < 1:
-        raise IclpipeError(f"num_envs must be >= 1, got {num_envs}", "pass a positive count")
-    p = _params(store, recordings, options)
-    core = HighDCore(load_traffic(p), p, num_envs)
-    return BatchedReplayEnv(core, autoreset_mode, seed)
+    return _FAMILY.make_batched(num_envs, store, recordings, seed, autoreset_mode, options)

@@ -20,6 +20,7 @@ from __future__ import annotations
 
 from collections import OrderedDict
 from collections.abc import Callable, Sequence
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Protocol, TypeVar
 
@@ -296,3 +297,66 @@ class BatchedReplayEnv(VectorEnv[np.ndarray, np.ndarray, np.ndarray]):
             terminated = np.where(was_done, False, terminated)
             truncated = np.where(was_done, False, truncated)
         return self._obs.copy(), reward, terminated, truncated, {}
+
+
+@dataclass(frozen=True)
+class ReplayFamily:
+    """How a replay env is built from a store: its id and params class, the loader of the
+    store's replayable data, the core, and the words of its errors (the highD and exiD envs
+    differ in these alone)."""
+
+    env_id: str
+    params_cls: Callable[..., Any]
+    load: Callable[[Any], Any]
+    core_cls: Callable[[Any, Any, int], Any]
+    dataset: str
+    """As the errors name it: "highD" or "exiD"."""
+    fields: str
+    """The params' fields, for the error on an unknown one."""
+    tuples: tuple[str, ...] = ()
+    """Options given as lists that the params hold as tuples."""
+
+    def params(self, store: Any, recordings: Any, options: dict[str, Any]) -> Any:
+        if store is None:
+            raise IclpipeError(
+                f"{self.env_id} is built from a {self.dataset} store, and none was given",
+                f'pass store=PATH (gymnasium.make("{self.env_id}", store=PATH)); make one with '
+                f"`iclpipe ingest {self.dataset.lower()} DATA_DIR --out PATH`",
+            )
+        recs = (
+            None
+            if recordings is None
+            else tuple(
+                int(r) for r in ([recordings] if isinstance(recordings, int) else recordings)
+            )
+        )
+        options = {k: tuple(v) if k in self.tuples else v for k, v in options.items()}
+        try:
+            return self.params_cls(store=str(store), recordings=recs, **options)
+        except TypeError as e:
+            raise IclpipeError(
+                f"{self.env_id}: {e}",
+                f"use the fields of {self.params_cls.__name__}: {self.fields}",
+            ) from None
+
+    def make(
+        self, store: Any, recordings: Any, seed: int | None, options: dict[str, Any]
+    ) -> ScalarReplayEnv:
+        """The scalar env; `seed` seeds the first reset given no seed."""
+        p = self.params(store, recordings, options)
+        return ScalarReplayEnv(self.core_cls(self.load(p), p, 1), seed=seed)
+
+    def make_batched(
+        self,
+        num_envs: int,
+        store: Any,
+        recordings: Any,
+        seed: int | None,
+        autoreset_mode: AutoresetMode | str,
+        options: dict[str, Any],
+    ) -> BatchedReplayEnv:
+        """`num_envs` egos stepped together; lane i agrees with make(seed=seed + i)."""
+        if num_envs < 1:
+            raise IclpipeError(f"num_envs must be >= 1, got {num_envs}", "pass a positive count")
+        p = self.params(store, recordings, options)
+        return BatchedReplayEnv(self.core_cls(self.load(p), p, num_envs), autoreset_mode, seed)
