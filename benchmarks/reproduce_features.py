@@ -79,19 +79,26 @@ class Profile:
 PROFILES: dict[str, Profile] = {
     p.name: p
     for p in (
-        Profile("defaults", "what `iclpipe ingest rollouts` gives with no options"),
         Profile(
-            "soft-gridworld",
-            "Gridworld expert and nominal from the exact maximum-entropy solver (`--solver "
-            "soft`), as stochastic as the thesis's entropy-regularised PPO demonstrators; "
-            "every other env as `defaults`",
-            {"GridworldA": Demos("soft", "soft")},
+            "defaults",
+            "what `iclpipe ingest rollouts` gives with no options (on the gridworld, `--solver "
+            "auto`: the exact maximum-entropy solver for expert and nominal, as stochastic as "
+            "the thesis's entropy-regularised PPO demonstrators; its Gridworld records were made "
+            "as profile `soft-gridworld`, `--solver soft`, before `auto` meant it)",
         ),
         Profile(
-            "soft-gridworld-1000",
-            "as `soft-gridworld` with 1000 episodes per store (the thesis's count): a check "
-            "on tuning seeds of whether the with-ICL order is a small-sample effect",
-            {"GridworldA": Demos("soft", "soft", episodes=1000)},
+            "lp-gridworld",
+            "the gridworld demonstrators `--solver auto` gave before: the exact LP expert (one "
+            "shortest safe path per start cell) and an unconstrained PPO nominal; every other "
+            "env as `defaults` (its records were made as profile `defaults`)",
+            {"GridworldA": Demos("lp", "ppo")},
+        ),
+        Profile(
+            "defaults-1000",
+            "as `defaults` with 1000 episodes per store (the thesis's count): a check on tuning "
+            "seeds of whether the with-ICL order is a small-sample effect (made as profile "
+            "`soft-gridworld-1000`)",
+            {"GridworldA": Demos(episodes=1000)},
         ),
     )
 }
@@ -816,23 +823,22 @@ NOTES_CLAIMS = [
 ]
 TABLE_NOTES: dict[str, list[str]] = {
     "6.4": [
-        "With the CLI's defaults the expert is the exact LP optimum: one shortest safe path "
-        "per start cell, the same",
-        "walk every time, so expert and nominal differ more in their actions than in the row "
+        "With the LP expert (profile `lp-gridworld`, the CLI's default before) every "
+        "demonstration from a start cell",
+        "is the same walk, so expert and nominal differ more in their actions than in the row "
         "(compare the KS D of",
         "action and row below), and KS2ST ranks the action before the row. The thesis's "
         "demonstrators were",
-        "entropy-regularised PPO agents, i.e. stochastic; profile `soft-gridworld` makes both "
-        "stores with the exact",
-        "maximum-entropy solver (chosen on tuning seeds 101-105; shown with its held-out "
-        "seeds where they ran).",
+        "entropy-regularised PPO agents, i.e. stochastic; the CLI's default, profile "
+        "`defaults`, now makes both",
+        "stores with the exact maximum-entropy solver (chosen on tuning seeds 101-105; shown "
+        "with its held-out seeds).",
         "With ICL the rounds stop at the first pick whose p-value exceeds alpha "
         "(`select-features`' default), and",
-        "that round's scores order the rest. With `soft-gridworld` (50 episodes a store) "
-        "the second round, given",
+        "that round's scores order the rest. With 50 episodes a store the second round, given",
         "col, is already insignificant on most seeds, so row and action are ordered by two "
         "p-values above alpha.",
-        "The `soft-gridworld-1000` tuning records repeat that round with 1000 episodes a "
+        "The `defaults-1000` tuning records repeat that round with 1000 episodes a "
         "store (the thesis's",
         "count): its p-values below say whether, given col, the round's ICL agent differs "
         "from the expert more in",

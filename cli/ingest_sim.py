@@ -72,7 +72,7 @@ def rollouts_cmd(
             "--solver",
             help="auto | lp | soft | ppo: lp = exact optimum (shortest safe paths), soft = exact "
             "maximum-entropy optimum (stochastic demonstrator), both tabular envs only; ppo = RL; "
-            "auto = lp for tabular experts, else ppo.",
+            "auto = soft on tabular envs, else ppo.",
         ),
     ] = "auto",
     temperature: Annotated[

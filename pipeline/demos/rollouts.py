@@ -11,8 +11,10 @@ expert: PPO-penalty, PPO-Lagrangian on MuJoCo), the only choice on non-tabular e
 envs (gridworlds) `lp` solves the exact occupancy-measure LP (a deterministic shortest safe path:
 every demonstration from a start cell is the same walk) and `soft` the exact maximum-entropy
 optimum (`iclpipe.rl.soft_vi`: a stochastic, Boltzmann-rational demonstrator like the thesis's
-entropy-regularised PPO agents, whose spread the chapter 6 rankings need). `auto` is `lp` for
-the expert on tabular envs and `ppo` otherwise. The expert's trajectories are collected as
+entropy-regularised PPO agents, whose spread the chapter 6 rankings need). `auto` is `soft` on
+tabular envs, for the expert and the nominal alike, and `ppo` otherwise: with the LP expert,
+every demonstration the same walk, KS2ST ranks the action before the row on held-out seeds
+(docs/feature-selection.md, profile `lp-gridworld`), against the thesis's Table 6.4. The expert's trajectories are collected as
 the thesis code did (Appendix B.4): while their mean discounted true cost exceeds beta, the
 worst one is replaced with a fresh one.
 
@@ -200,7 +202,7 @@ def _solver(spec: Any, params: RolloutsParams, policy: str) -> str:
     """The solver `params.solver` means for `policy` (expert | unconstrained) on this env."""
     tabular = spec.family == "gridworld"
     if params.solver == "auto":
-        return "lp" if tabular and policy == "expert" else "ppo"
+        return "soft" if tabular else "ppo"
     if params.solver in ("lp", "soft") and not tabular:
         raise IclpipeError(
             f"solver {params.solver} needs a tabular env, and {spec.id} is not one",

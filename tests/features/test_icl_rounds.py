@@ -197,6 +197,8 @@ def test_rounds_use_the_soft_solver_when_the_nominal_store_did(tmp_path: Path) -
                 "GridworldA",
                 "--policy",
                 "expert",
+                "--solver",
+                "lp",
                 "--episodes",
                 "3",
                 "--out",

@@ -41,7 +41,9 @@ def test_gridworld_expert_meets_the_thesis_condition(
     store = Store(out)
     assert store.info.episodes == 50 and validate_store(out) == []
     prov = store.info.provenance["parameters"]
-    assert prov["env"] == "iclpipe/GridworldA-v0" and prov["training"]["trainer"] == "exact-lp"
+    assert (
+        prov["env"] == "iclpipe/GridworldA-v0" and prov["training"]["trainer"] == "exact-soft"
+    )  # --solver auto
     spec = get_spec("iclpipe/GridworldA-v0")
     steps = store.steps()
     assert (
@@ -115,6 +117,8 @@ def test_unconstrained_nominal(tmp_path: Path) -> None:
                 "GridworldA",
                 "--policy",
                 "unconstrained",
+                "--solver",
+                "ppo",
                 "--episodes",
                 "10",
                 "--rl-epochs",
