@@ -17,13 +17,17 @@ imports included: a bare `polars.read_csv` of the three CSV files of every recor
 CPU seconds and peak RSS come from the kernel's accounting of the finished process (`wait4`;
 CPU includes the worker processes it waited for). The load average is printed before and
 after: on a machine busier than its cores, times are noisy. The recordings are generated once
-into the cache folder.
+into the cache folder. Each run's numbers are kept as a committed record (`--record`), and
+`--report-only` writes docs/speed.md from the records alone.
 """
 
 from __future__ import annotations
 
 import argparse
+import json
 import os
+import platform
+import shlex
 import shutil
 import subprocess
 import sys
@@ -33,6 +37,8 @@ from pathlib import Path
 from typing import Any
 
 ROOT = Path(__file__).resolve().parent.parent
+RECORDS = ROOT / "benchmarks" / "results" / "speed"
+PAGE = ROOT / "docs" / "speed.md"
 READ = """
 import sys
 from pathlib import Path
@@ -108,7 +114,21 @@ def main() -> None:
     ap.add_argument("--vehicles", type=int, default=950, help="vehicles per recording")
     ap.add_argument("--jobs", type=int, default=2, help="N of the parallel run")
     ap.add_argument("--repeat", type=int, default=3)
+    ap.add_argument(
+        "--record",
+        type=Path,
+        default=RECORDS / "ingest-highd.json",
+        help="where the run's record goes",
+    )
+    ap.add_argument(
+        "--report-only", action="store_true", help="write docs/speed.md from the records"
+    )
+    ap.add_argument("--page", type=Path, default=PAGE, help=argparse.SUPPRESS)
     args = ap.parse_args()
+    if args.report_only:
+        args.page.write_text(render(load_records(args.record.parent)), encoding="utf-8")
+        print(f"wrote {args.page}")
+        return
     data = _data(args.cache, args.count, args.vehicles)
     half = _half(data, args.count)
     rows = sum(p.read_bytes().count(b"\n") - 1 for p in data.glob("*_tracks.csv"))
@@ -134,38 +154,97 @@ def main() -> None:
             runs[name].append(measure(argv))
     load_after = os.getloadavg()[0]
     shutil.rmtree(out.parent, ignore_errors=True)
+    from iclpipe.provenance import code_version
+
+    record = {
+        "benchmark": "ingest-highd",
+        "command": shlex.join(["python", "benchmarks/ingest_highd.py", *sys.argv[1:]]),
+        "code_version": code_version(),
+        "machine": f"{platform.system()} {platform.machine()}",
+        "cores": _cores(),
+        "load_average": [round(load_before, 2), round(load_after, 2)],
+        "recordings": args.count,
+        "track_rows": rows,
+        "jobs": args.jobs,
+        "repeat": args.repeat,
+        "runs": runs,
+    }
+    args.record.parent.mkdir(parents=True, exist_ok=True)
+    args.record.write_text(json.dumps(record, indent=1) + "\n", encoding="utf-8")
+    print("\n".join(summary(record)))
+
+
+def load_records(folder: Path) -> list[dict[str, Any]]:
+    return [json.loads(p.read_text(encoding="utf-8")) for p in sorted(folder.glob("*.json"))]
+
+
+def summary(record: dict[str, Any]) -> list[str]:
+    """The record's numbers, each ratio beside its goal."""
+    runs = record["runs"]
     best = {k: _best(v) for k, v in runs.items()}
-    read, one, many = best["read_csv"], best["jobs 1"], best[f"jobs {args.jobs}"]
-    cores = _cores()
-    busy = max(load_before, load_after) > cores
+    jobs, count = record["jobs"], record["recordings"]
+    read, one, many = best["read_csv"], best["jobs 1"], best[f"jobs {jobs}"]
+    cores = record["cores"]
+    before, after = record["load_average"]
 
     def goal(ok: bool) -> str:
         return "goal met" if ok else "goal NOT met"
 
-    print(
-        f"machine: {cores} cores available, load average {load_before:.1f} before, "
-        f"{load_after:.1f} after{'  (busier than its cores: times are noisy)' if busy else ''}"
-    )
-    print(f"recordings {args.count} ({rows:,} track rows), best of {args.repeat} interleaved runs")
+    lines = [
+        f"Machine: {record['machine']}, {cores} cores available, load average {before:.1f} before and {after:.1f} after"
+        + ("  (busier than its cores: times are noisy)" if max(before, after) > cores else "")
+        + f"; code {record['code_version']}.",
+        f"Recordings: {count} ({record['track_rows']:,} track rows); best of "
+        f"{record['repeat']} interleaved runs.",
+        "",
+        "| Run | Wall | CPU | Peak RSS | All walls |",
+        "|---|---|---|---|---|",
+    ]
     for name, r in best.items():
-        print(
-            f"  {name:14s} wall {r['wall']:6.2f} s, CPU {r['cpu']:6.2f} s, peak RSS "
-            f"{r['peak_rss_mib']:5.0f} MiB  (all walls: {_all(runs[name])})"
+        lines.append(
+            f"| {name} | {r['wall']:.2f} s | {r['cpu']:.2f} s | {r['peak_rss_mib']:.0f} MiB | "
+            f"{_all(runs[name])} |"
         )
     ratio = one["wall"] / read["wall"]
-    print(f"jobs 1 / read_csv, wall:        {ratio:.2f}  (goal <= 2.0: {goal(ratio <= 2.0)})")
     speedup = one["wall"] / many["wall"]
     used = one["cpu"] / one["wall"]
-    print(
-        f"jobs 1 / jobs {args.jobs}, wall:         {speedup:.2f}  (goal >= 1.6: "
-        f"{goal(speedup >= 1.6)}); jobs 1 already uses {used:.2f} CPU s per wall s, so no "
-        f"parallel mode can beat it by more than {cores / used:.2f}x on {cores} cores"
-    )
     flat = one["peak_rss_mib"] / best["jobs 1, half"]["peak_rss_mib"]
-    print(
-        f"peak RSS, jobs 1, {args.count} / {args.count // 2} recordings: {flat:.2f}  "
-        f"(flat, goal <= 1.1: {goal(flat <= 1.1)})"
-    )
+    lines += [
+        "",
+        f"- `--jobs 1` / bare read_csv, wall: **{ratio:.2f}** (goal <= 2.0: {goal(ratio <= 2.0)}).",
+        f"- `--jobs 1` / `--jobs {jobs}`, wall: **{speedup:.2f}** (goal >= 1.6: "
+        f"{goal(speedup >= 1.6)}). `--jobs 1` already uses {used:.2f} CPU s per wall s, so no "
+        f"parallel mode can beat it by more than {cores / used:.2f}x on {cores} cores.",
+        f"- Peak RSS of `--jobs 1`, {count} / {count // 2} recordings: **{flat:.2f}** (flat, "
+        f"goal <= 1.1: {goal(flat <= 1.1)}).",
+    ]
+    return lines
+
+
+def render(records: list[dict[str, Any]]) -> str:
+    """docs/speed.md from the records alone."""
+    lines = [
+        "<!-- Generated by `python benchmarks/ingest_highd.py --report-only` from the records in "
+        "benchmarks/results/speed; do not edit by hand. -->",
+        "",
+        "# Speed",
+        "",
+        "Measured side by side in one run, each a fresh process started as a user starts it",
+        "(interpreter start-up and imports included), best of interleaved repeats; CPU seconds and",
+        "peak RSS from the kernel's accounting of the finished process.",
+    ]
+    for record in records:
+        lines += [
+            "",
+            "## `iclpipe ingest highd`: synthetic highD recordings of real size",
+            "",
+            "Against a bare `polars.read_csv` of the same three CSV files per recording "
+            "(`python -c ...`).",
+            f"Command: `{record['command']}`",
+            "",
+            *summary(record),
+        ]
+    return "\n".join(lines) + "\n"
 
 
 if __name__ == "__main__":

@@ -25,7 +25,15 @@ Recordings = Annotated[
     str | None,
     typer.Option("--recordings", help="Recording ids, e.g. 1,3-5. \\[default: all in DATA_DIR]"),
 ]
-Jobs = Annotated[int, typer.Option("--jobs", min=1, help="Recordings converted in parallel.")]
+Jobs = Annotated[
+    int,
+    typer.Option(
+        "--jobs",
+        min=1,
+        help="Recordings converted in parallel, by at most one worker fewer than the cores "
+        "(the writer takes one); with one, recordings stream in this process.",
+    ),
+]
 Force = Annotated[bool, typer.Option("--force", help="Replace an existing store.")]
 SkipBad = Annotated[
     bool,

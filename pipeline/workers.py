@@ -83,3 +83,17 @@ def process_pool(jobs: int) -> ProcessPoolExecutor:
         initializer=bind_to_parent,
         initargs=(os.getpid(),),
     )
+
+
+def available_cores() -> int:
+    """The CPU cores this process may run on (its affinity where the platform has one)."""
+    if hasattr(os, "sched_getaffinity"):
+        return max(1, len(os.sched_getaffinity(0)))
+    return max(1, os.cpu_count() or 1)
+
+
+def parallel_workers(jobs: int) -> int:
+    """How many worker processes `--jobs N` gets: at most N, and at most one fewer than the
+    cores available, since the parent's writing takes a core of its own. One means: work in
+    this process (which, for ingest, already overlaps reading and writing on two threads)."""
+    return max(1, min(jobs, available_cores() - 1))

@@ -40,6 +40,7 @@ from iclpipe.ingest.recordings import RecordingFiles, discover
 from iclpipe.provenance import file_records
 from iclpipe.store import EpisodeColumn, Feature, StoreInfo, write_store
 from iclpipe.store.atomic import check_target, input_paths
+from iclpipe.workers import parallel_workers
 
 _INT_TRACK_COLS = [
     "recordingId",
@@ -456,7 +457,7 @@ def ingest_exid(params: ExiDIngestParams, out: Path, *, force: bool = False) -> 
         batches = ingest_recordings(
             files,
             partial(convert_recording, params=params, maps=maps),
-            params.jobs,
+            parallel_workers(params.jobs),
             params.skip_bad,
             inputs,
             skipped,

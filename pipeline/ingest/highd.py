@@ -22,7 +22,8 @@ column) rather than sorted.
 
 from __future__ import annotations
 
-from collections.abc import Generator, Iterable, Iterator
+import tempfile
+from collections.abc import Callable, Generator, Iterable, Iterator
 from dataclasses import asdict, dataclass, field
 from functools import partial
 from pathlib import Path
@@ -67,6 +68,7 @@ from iclpipe.ingest.recordings import (
 from iclpipe.provenance import file_records
 from iclpipe.store import EpisodeColumn, Feature, StoreBatch, StoreInfo, write_store
 from iclpipe.store.atomic import check_target, input_paths
+from iclpipe.workers import parallel_workers
 
 _INT_TRACK_COLS = [
     "frame",
@@ -403,6 +405,31 @@ class Converted:
     inputs: list[dict[str, Any]]
 
 
+@dataclass
+class Spilled:
+    """A recording a `--jobs N` worker converted, its steps in an Arrow IPC file: the parent
+    maps the file rather than unpickling a frame sent through a pipe (which cost more system
+    time than the conversion saved)."""
+
+    recording: int
+    path: str
+    episodes: pl.DataFrame
+    inputs: list[dict[str, Any]]
+
+    def steps(self) -> pl.DataFrame:
+        return pl.read_ipc(self.path)
+
+
+def spill(
+    convert: Callable[[RecordingFiles], Converted], folder: str, files: RecordingFiles
+) -> Spilled:
+    """`convert(files)` in a worker, its steps written to `folder` (uncompressed Arrow IPC)."""
+    done = convert(files)
+    path = str(Path(folder) / f"recording-{files.recording:05d}.arrow")
+    done.steps.write_ipc(path, compression="uncompressed")
+    return Spilled(done.recording, path, done.episodes, done.inputs)
+
+
 def _read_meta(
     files: RecordingFiles, params: HighDIngestParams, episode_offset: int
 ) -> tuple[dict[str, Any], TrackTable]:
@@ -582,33 +609,45 @@ def convert_recording(files: RecordingFiles, params: HighDIngestParams) -> Conve
 
 def ingest_recordings(
     files: list[RecordingFiles],
-    convert: Any,
+    convert: Callable[[RecordingFiles], Converted],
     jobs: int,
     skip_bad: bool,
     inputs: list[dict[str, Any]],
     skipped: list[dict[str, Any]],
     bar: progress.Task,
-) -> Any:
+) -> Iterator[StoreBatch]:
     """Batches in recording order with store-wide episode ids; fills `inputs` and `skipped`
-    and advances `bar` by one a recording (its text: the rows so far)."""
-    offset = rows = 0
-    for rec, result in ordered_map(convert, files, jobs):
-        rows += result.steps.height if isinstance(result, Converted) else 0
-        bar.advance(info=f"{rows:,} rows")
-        if isinstance(result, Failed):
-            if not skip_bad:
-                raise result.error
-            skipped.append(skipped_entry(rec, result.error))
-            continue
-        known = {r["path"] for r in inputs}
-        inputs.extend(r for r in result.inputs if r["path"] not in known)  # maps are shared
-        n = result.episodes.height
-        if n == 0:
-            continue
-        steps = result.steps.with_columns(pl.col("episode") + offset)
-        episodes = result.episodes.with_columns(pl.col("episode") + offset)
-        offset += n
-        yield StoreBatch(steps, episodes)
+    and advances `bar` by one a recording (its text: the rows so far). With more than one
+    worker (`jobs`, from `workers.parallel_workers`) each converts whole recordings and spills
+    their steps to a temporary folder (`spill`), which is removed at the end."""
+    with tempfile.TemporaryDirectory(prefix="iclpipe-ingest-") as folder:
+        work: Callable[[RecordingFiles], Converted | Spilled] = (
+            convert if jobs == 1 else partial(spill, convert, folder)
+        )
+        offset = rows = 0
+        for rec, result in ordered_map(work, files, jobs):
+            if isinstance(result, Failed):
+                bar.advance(info=f"{rows:,} rows")
+                if not skip_bad:
+                    raise result.error
+                skipped.append(skipped_entry(rec, result.error))
+                continue
+            known = {r["path"] for r in inputs}
+            inputs.extend(r for r in result.inputs if r["path"] not in known)  # maps are shared
+            local = result.steps if isinstance(result, Converted) else result.steps()
+            rows += local.height
+            bar.advance(info=f"{rows:,} rows")
+            n = result.episodes.height
+            if n == 0:
+                continue
+            steps = local.with_columns(pl.col("episode") + offset)
+            episodes = result.episodes.with_columns(pl.col("episode") + offset)
+            offset += n
+            del local
+            yield StoreBatch(steps, episodes)
+            del steps
+            if isinstance(result, Spilled):
+                Path(result.path).unlink(missing_ok=True)
 
 
 def _stream_recordings(
@@ -649,8 +688,9 @@ def _stream_recordings(
 def ingest_highd(params: HighDIngestParams, out: Path, *, force: bool = False) -> StoreInfo:
     """Write the store at `out` from the highD recordings in `params.data_dir`.
 
-    With `--jobs 1` recordings stream into the store a chunk at a time (memory bounded by a
-    chunk); `--jobs N` converts whole recordings in N workers, and `--skip-bad` converts each
+    With one worker (`--jobs 1`, or any `--jobs` on two cores: `workers.parallel_workers`)
+    recordings stream into the store a chunk at a time (memory bounded by a chunk); more
+    workers convert whole recordings beside the writing parent, and `--skip-bad` converts each
     recording whole before any of it is written, so a bad one can be left out.
     """
     # Refused before any recording is read: an --out that would replace the recordings or
@@ -669,13 +709,14 @@ def ingest_highd(params: HighDIngestParams, out: Path, *, force: bool = False) -
     }
     with progress.task("ingest highD", len(files), "recordings") as bar:
         batches: Iterator[StoreBatch]
-        if params.jobs == 1 and not params.skip_bad:
+        workers = parallel_workers(params.jobs)
+        if workers == 1 and not params.skip_bad:
             batches = _stream_recordings(files, params, inputs, bar)
         else:
             batches = ingest_recordings(
                 files,
                 partial(convert_recording, params=params),
-                params.jobs,
+                workers,
                 params.skip_bad,
                 inputs,
                 skipped,

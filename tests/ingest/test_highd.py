@@ -345,6 +345,32 @@ def test_same_inputs_same_steps_and_jobs_do_not_matter(highd_dir: Path, tmp_path
     assert sha256_tree(highd_dir) == before
 
 
+def test_workers_spill_and_give_the_same_store(
+    highd_dir: Path, tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """With cores to spare, `--jobs 2` runs two workers that hand each recording over as an
+    Arrow file in a temporary folder, removed afterwards; the store equals the streamed one."""
+    import tempfile
+    from functools import partial
+
+    import iclpipe.workers as workers
+
+    monkeypatch.setattr(workers, "available_cores", lambda: 8)
+    assert workers.parallel_workers(2) == 2 and workers.parallel_workers(20) == 7
+    monkeypatch.setattr(highd, "parallel_workers", workers.parallel_workers)
+    spills = lambda: set(Path(tempfile.gettempdir()).glob("iclpipe-ingest-*"))  # noqa: E731
+    before = spills()
+    ingest_highd(HighDIngestParams(str(highd_dir)), tmp_path / "a")
+    ingest_highd(HighDIngestParams(str(highd_dir), jobs=2), tmp_path / "b")
+    a, b = Store(tmp_path / "a"), Store(tmp_path / "b")
+    assert a.steps().equals(b.steps()) and a.episodes().equals(b.episodes())
+    assert spills() == before
+    convert = partial(highd.convert_recording, params=HighDIngestParams(str(highd_dir)))
+    rec = discover(highd_dir, None, "highD")[0]
+    done = highd.spill(convert, str(tmp_path), rec)
+    assert done.steps().equals(convert(rec).steps)
+
+
 def test_filters_and_recording_selection(highd_dir: Path, tmp_path: Path) -> None:
     info = ingest_highd(
         HighDIngestParams(str(highd_dir), recordings=(2,), classes=("truck",), min_duration=8.0),
