@@ -83,3 +83,4 @@ nav:
       - Gridworld tuning seeds: tuning-gridworld.md
       - Feature selection: feature-selection.md
       - Driving data: driving.md
+      - Speed: speed.md

@@ -1,5 +1,5 @@
-"""benchmarks/driving_constraints.py keeps each learning run as a committed record, and
-docs/driving.md is rebuilt from those records alone."""
+"""docs/driving.md and docs/speed.md are rebuilt from their committed records alone
+(benchmarks/results/driving: one record a learning run; benchmarks/results/speed)."""
 
 from __future__ import annotations
 
@@ -88,3 +88,15 @@ def test_record_round_trip_and_cells(tmp_path: Path) -> None:
     assert "0 of 2 learning seeds put both boundaries within 20% of T" in page
     assert "--skip exid --seed S" in page
     assert "- code 0.1.0+gtest: test machine" in page
+
+
+def test_the_speed_page_is_the_records() -> None:
+    spec = importlib.util.spec_from_file_location(
+        "ingest_highd", ROOT / "benchmarks" / "ingest_highd.py"
+    )
+    assert spec is not None and spec.loader is not None
+    bench = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(bench)
+    records = bench.load_records(bench.RECORDS)
+    assert records, "no committed speed records"
+    assert bench.render(records) == (ROOT / "docs" / "speed.md").read_text(encoding="utf-8")
