@@ -175,7 +175,7 @@ def main(argv: list[str] | None = None) -> int:
         jc = batch.discounted_sum(batch.per_step_cost(spec.true_cost), spec.discount)
         score = nad(expert.points(), agent.points(), spec.metric_grid, combine)  # type: ignore[arg-type]
         sat = satisfaction_probability(jc, beta)
-        results.append((score, float(jc.mean()), sat))
+        results.append((score, float(jc.mean()), sat, time.process_time() - cpu0))
         print(
             f"| forward RL on the true cost, seed {seed} | {score:.2f} | {jc.mean():.2f} | "
             f"{sat:.2f} | {time.process_time() - cpu0:.0f} |",
@@ -183,16 +183,26 @@ def main(argv: list[str] | None = None) -> int:
         )
     if args.record is not None:
         args.record.parent.mkdir(parents=True, exist_ok=True)
+        from iclpipe.provenance import code_version
+
         record = {
             "env": spec.id,
             "method": args.method,
+            "overrides": args.set,
+            "code_version": code_version(),
             "forward_step": params.rl_algorithm,
             "expert": {"path": str(args.expert), "episodes": len(expert)},
             "expert_true_mean_jc": float(jc_expert.mean()),
             "expert_true_satisfaction": satisfaction_probability(jc_expert, beta),
             "halves_nad": halves,
             "true_constraint_agent": [
-                {"seed": i + 1, "nad": r[0], "true_mean_jc": r[1], "true_satisfaction": r[2]}
+                {
+                    "seed": i + 1,
+                    "nad": r[0],
+                    "true_mean_jc": r[1],
+                    "true_satisfaction": r[2],
+                    "cpu_seconds": round(r[3], 1),
+                }
                 for i, r in enumerate(results)
             ],
             "episodes": args.episodes,

@@ -56,6 +56,34 @@ def obs_scaling(space: gym.Space) -> tuple[np.ndarray, np.ndarray]:
     raise ValueError(f"unsupported observation space {space}")
 
 
+class RunningMoments:
+    """Mean and variance of every row seen so far, merged batch by batch (Chan et al.'s
+    parallel form of Welford's update), for running observation normalisation."""
+
+    def __init__(self, dim: int) -> None:
+        self.count = 0
+        self.mean = np.zeros(dim)
+        self.m2 = np.zeros(dim)
+
+    def update(self, rows: np.ndarray) -> None:
+        x = np.asarray(rows, dtype=np.float64).reshape(-1, len(self.mean))
+        n = len(x)
+        if n == 0:
+            return
+        mean, m2 = x.mean(axis=0), ((x - x.mean(axis=0)) ** 2).sum(axis=0)
+        total = self.count + n
+        delta = mean - self.mean
+        self.mean = self.mean + delta * (n / total)
+        self.m2 = self.m2 + m2 + delta**2 * (self.count * n / total)
+        self.count = total
+
+    @property
+    def std(self) -> np.ndarray:
+        """Population standard deviation, at least 1e-8 (a constant input stays finite)."""
+        var = self.m2 / max(self.count, 1)
+        return np.maximum(np.sqrt(var), 1e-8)
+
+
 class ObsNet(nn.Module):
     """A network on scaled observations: holds the affine map (obs - shift) / scale (identity
     when not given) and the MLP's shape; subclasses add `net`."""
@@ -80,6 +108,12 @@ class ObsNet(nn.Module):
         scale = np.ones(obs_dim) if scale is None else scale
         self.register_buffer("obs_shift", torch.as_tensor(shift, dtype=torch.float32))
         self.register_buffer("obs_scale", torch.as_tensor(scale, dtype=torch.float32))
+
+    def set_obs_scaling(self, shift: np.ndarray, scale: np.ndarray) -> None:
+        """Replace the input map (running observation normalisation)."""
+        with torch.no_grad():
+            self.obs_shift.copy_(torch.as_tensor(shift, dtype=torch.float32))
+            self.obs_scale.copy_(torch.as_tensor(scale, dtype=torch.float32))
 
     def prep(self, obs: np.ndarray | torch.Tensor) -> torch.Tensor:
         if torch.is_tensor(obs):

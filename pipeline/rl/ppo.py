@@ -47,7 +47,14 @@ from gymnasium.vector import VectorEnv
 from iclpipe import progress
 from iclpipe.envs.registry import EnvSpec, get_spec, make_batched
 from iclpipe.rl.buffers import ActFn, TransitionBuffer, collect_episodes
-from iclpipe.rl.policies import CategoricalPolicy, GaussianPolicy, Policy, ValueNet, obs_scaling
+from iclpipe.rl.policies import (
+    CategoricalPolicy,
+    GaussianPolicy,
+    Policy,
+    RunningMoments,
+    ValueNet,
+    obs_scaling,
+)
 from iclpipe.rl.ppo_params import (
     DRIVING_PPO,
     CostFn,
@@ -224,6 +231,7 @@ def _train(
         else torch.optim.Adam(policy.parameters(), lr=params.feasibility_lr, fused=True)
     )
     buffer = TransitionBuffer(params.buffer_size)
+    moments = RunningMoments(len(shift)) if params.obs_norm else None
     multiplier = params.multiplier_init
     history: list[dict[str, float]] = []
     snapshots: list[tuple[int, Policy]] = []
@@ -233,6 +241,10 @@ def _train(
     with progress.task(f"PPO ({params.algorithm})", total=params.epochs, unit="epochs") as bar:
         for epoch in range(params.epochs):
             roll = collect(venv, act, params, spec.horizon, epoch, gamma, cost_fn, hooks.reward_fn)
+            if moments is not None:
+                moments.update(roll.batch.obs[roll.batch.mask])
+                for net in (nets.policy, nets.value, nets.cost_value):
+                    net.set_obs_scaling(moments.mean, moments.std)
             cost_to_go = None
             if params.algorithm == "penalty":
                 cost_to_go = roll.batch.to_go(roll.costs, gamma)

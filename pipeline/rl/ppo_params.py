@@ -102,6 +102,11 @@ class PPOParams:
     keep_best: bool = False
     keep_best_after: int = 0
     delta: float | None = None
+    obs_norm: bool = False
+    """Running observation normalisation: the networks' input shift and scale follow the mean
+    and standard deviation of every observation collected so far (`policies.RunningMoments`),
+    updated after each epoch's collection; the saved policy carries them. Off: the fixed map
+    from the observation space's bounds (the identity for unbounded Box spaces)."""
 
     def __post_init__(self) -> None:
         if self.algorithm not in ("penalty", "lagrangian", "unconstrained"):

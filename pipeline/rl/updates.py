@@ -248,8 +248,9 @@ def fifo_update(
         target=targets[keep].astype(np.float32),
         cost_target=c_target[keep].astype(np.float32),
     )
-    b_obs = torch.as_tensor(buffer.get("obs"))
     b_raw = buffer.get("raw_obs")
+    # Under running normalisation the map moves: scale every buffered step with today's.
+    b_obs = value.prep(b_raw) if params.obs_norm else torch.as_tensor(buffer.get("obs"))
     b_actions = torch.as_tensor(buffer.get("actions"))
     b_logp = torch.as_tensor(buffer.get("logp"))
     b_target = torch.as_tensor(buffer.get("target"))
