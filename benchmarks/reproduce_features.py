@@ -881,6 +881,20 @@ TABLE_NOTES: dict[str, list[str]] = {
         "",
     ],
 }
+TABLE_NOTES["6.6"] = [
+    "The recordings are the project's synthetic ones (`iclpipe synth highd`: IDM drivers with "
+    "MOBIL lane changes, 2",
+    "recordings of 150 vehicles per seed), not highD's, which are licensed and absent here. "
+    "The expert is the recorded",
+    "drivers replayed through `iclpipe/HighDCarFollowing-v0` by their own actions, the "
+    "nominal an unconstrained PPO",
+    "agent in the same env (`rl.ppo.DRIVING_PPO`, 60 epochs) over the same egos. Agreement "
+    "with the thesis here says",
+    "that the pipeline separates the drivers from such an agent by the features the thesis "
+    "names on such data, not",
+    "that the thesis's highD claim holds.",
+    "",
+]
 TABLE_NOTES["6.10"] = [
     "The stores come from `iclpipe/HalfCheetahConstrained-v0`, the ICL chapter's "
     "HalfCheetah (reward |dx/dt|",
