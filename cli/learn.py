@@ -215,6 +215,13 @@ def learn_cmd(
             "(default: all of them).",
         ),
     ] = None,
+    obs_norm: Annotated[
+        bool,
+        typer.Option(
+            "--obs-norm",
+            help="ICL/IPCL with a PPO forward step: running observation normalisation there.",
+        ),
+    ] = False,
     force: Annotated[
         bool, typer.Option("--force", help="Replace an existing run directory.")
     ] = False,
@@ -260,6 +267,7 @@ def learn_cmd(
         initial_cost=initial_cost,
         flow_epochs=flow_epochs,
         expert_episodes=expert_episodes,
+        obs_norm=obs_norm,
     )
     where = env if env_card is None else f"the env of card {env_card}"
     err.print(f"learning with {method} on {where} (seed {seed}) ...")

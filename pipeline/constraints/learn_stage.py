@@ -98,6 +98,9 @@ class LearnParams:
     """ICL and IPCL: the constraint's value everywhere at the start (None: the env family's;
     ICL 0.01 on gridworlds, 1e-3 on highD, else 0.5, see IclParams; IPCL 0.02 on CartPole,
     else 0.5, see ipcl.IpclSettings)."""
+    obs_norm: bool = False
+    """ICL and IPCL with a PPO forward step: running observation normalisation there
+    (`PPOParams.obs_norm`); off by default (docs/reproduction.md has its measurement)."""
     env_card: str | None = field(default=None, metadata={"input": True})
     """An env card (TOML, iclpipe.envs.card) describing the environment, instead of `env`."""
     features_from: str | None = field(default=None, metadata={"input": True})
@@ -353,6 +356,7 @@ def learn(
         # The IPCL chapter's tables (IPCL and ICL w/ beta(1-delta), Table 5.3) combine
         # CartPole's per-action NADs by their mean, the ICL tables (4.3) by their sum.
         nad_combine="mean" if params.method in ("ipcl", "icl-beta-delta") else "sum",
+        rl_overrides=(("obs_norm", True),) if params.obs_norm else (),
     )
     started = utc_now()
     # The code that runs is the code at the start: a checkout updated during a long run must
