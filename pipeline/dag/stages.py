@@ -21,6 +21,8 @@ import hashlib
 import importlib
 import importlib.util
 import inspect
+import json
+import tomllib
 import typing
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -264,7 +266,42 @@ def module_sources(module: str) -> dict[str, bytes]:
         data = path.read_bytes()
         seen[name] = data
         todo.extend(_imports(name, data.decode("utf-8"), path.name == "__init__.py"))
+        if name == _REGISTRY:
+            cards = _bundled_cards()
+            seen.update(cards)
+            todo.extend(_card_modules(cards))
     return seen
+
+
+_REGISTRY = "iclpipe.envs.registry"
+_CARD = "card:"
+"""Key prefix of a bundled env card among a stage's sources (data, hashed as parsed)."""
+
+
+def _bundled_cards() -> dict[str, bytes]:
+    """The env cards the registry reads (`iclpipe/envs/cards/*.toml`), each as canonical JSON
+    of its parsed TOML: the built-in environments are data there, not code."""
+    return {
+        f"{_CARD}{path.name}": json.dumps(
+            tomllib.loads(path.read_text(encoding="utf-8")), sort_keys=True
+        ).encode()
+        for path in sorted((_PKG_ROOT / "envs" / "cards").glob("*.toml"))
+    }
+
+
+def _card_modules(cards: dict[str, bytes]) -> list[str]:
+    """The modules the bundled cards name (`entry`, `vector_entry`, `true_cost.function`),
+    which the registry imports by name at run time."""
+    found = []
+    for data in cards.values():
+        card = json.loads(data)
+        refs = [
+            card.get("entry"),
+            card.get("vector_entry"),
+            card.get("true_cost", {}).get("function"),
+        ]
+        found += [r.partition(":")[0] for r in refs if r and ":" in r]
+    return [m for m in found if _module_file(m) is not None]
 
 
 def code_text(source: str) -> bytes:
@@ -298,5 +335,6 @@ def module_code_version(module: str) -> str:
     """sha256 over the code (prose removed) of `module` and its transitive `iclpipe.*` imports."""
     h = hashlib.sha256()
     for name, data in sorted(module_sources(module).items()):
-        h.update(name.encode() + b"\0" + hashlib.sha256(code_text(data.decode("utf-8"))).digest())
+        code = data if name.startswith(_CARD) else code_text(data.decode("utf-8"))
+        h.update(name.encode() + b"\0" + hashlib.sha256(code).digest())
     return h.hexdigest()[:16]

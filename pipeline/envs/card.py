@@ -63,8 +63,8 @@ class CardCost(ColumnCost):
     """A user card's true cost (`ColumnCost`), checked on every call: one cost per row,
     finite, in [0, 1] like the learned constraint; a failure names the card and the key."""
 
-    card: Path = Path()
-    reference: str = ""
+    card: Path
+    reference: str
 
     def __call__(self, x: np.ndarray) -> np.ndarray:
         arr = np.asarray(x, dtype=np.float64).reshape(len(x), len(self.features))

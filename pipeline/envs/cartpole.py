@@ -339,7 +339,7 @@ class BatchedCartPole(VectorEnv[np.ndarray, np.ndarray, np.ndarray]):
         return self._obs.copy(), reward, terminated, truncated, {"cost": cost}
 
 
-# --- the bundled cards' entries (iclpipe/envs/cards/cartpole-*.toml) --------------------------
+# --- the bundled cards' entries (iclpipe/envs/cards/CartPole*.toml) ---------------------------
 
 VARIANTS = {
     "mr": CARTPOLE_MR,

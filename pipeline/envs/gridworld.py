@@ -349,7 +349,10 @@ class BatchedGridworld(VectorEnv[np.ndarray, np.ndarray, np.ndarray]):
         return self._pos.copy(), reward, terminated, truncated, {"cost": cost}
 
 
-# --- the bundled cards' entries (iclpipe/envs/cards/gridworld-*.toml) -------------------------
+# --- the bundled cards' entries (iclpipe/envs/cards/Gridworld*.toml) --------------------------
+
+layout_config = layout
+"""`layout` under a name the factories' `layout` argument does not shadow."""
 
 
 def make_env(layout: str = "A", slip: float = 0.0) -> GridworldEnv:
@@ -375,7 +378,3 @@ def true_cost(columns: dict[str, np.ndarray], layout: str = "A", slip: float = 0
     return gridworld_cost(
         np.stack([columns["row"], columns["col"]], axis=1), layout_config(layout, slip)
     )
-
-
-layout_config = layout
-"""`layout` under a name the factories' `layout` argument does not shadow."""

@@ -148,7 +148,7 @@ class ConstrainedMujocoEnv(gym.Env[np.ndarray, np.ndarray]):
         self._inner.close()
 
 
-# --- the bundled cards' entries (iclpipe/envs/cards/*constrained*.toml) -----------------------
+# --- the bundled cards' entries (iclpipe/envs/cards/*Constrained*.toml) -----------------------
 
 
 def make_env(

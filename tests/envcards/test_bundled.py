@@ -71,3 +71,33 @@ def test_a_user_card_cannot_claim_a_family(tmp_path: Path) -> None:
         load_card(card, register=False)
     assert "`family`" in info.value.what and "bundled" in info.value.what
     assert "remove it" in info.value.fix
+
+
+def test_stage_code_versions_cover_the_cards_and_their_modules(
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
+    """The registry reads its envs from data and imports their modules by name: a stage's
+    code version still covers both, so editing a card or an env module reruns cached steps."""
+    from iclpipe.dag import stages
+
+    sources = stages.module_sources("iclpipe.demos.rollouts")
+    assert {"card:GridworldA-v0.toml", "iclpipe.envs.gridworld", "iclpipe.envs.mujoco"} <= set(
+        sources
+    )
+    stages.module_code_version.cache_clear()
+    before = stages.module_code_version("iclpipe.demos.rollouts")
+    real = stages._bundled_cards
+
+    def edited() -> dict[str, bytes]:
+        cards = real()
+        cards["card:GridworldA-v0.toml"] = cards["card:GridworldA-v0.toml"].replace(
+            b'"beta": 0.99', b'"beta": 0.5'
+        )
+        return cards
+
+    monkeypatch.setattr(stages, "_bundled_cards", edited)
+    stages.module_code_version.cache_clear()
+    try:
+        assert stages.module_code_version("iclpipe.demos.rollouts") != before
+    finally:
+        stages.module_code_version.cache_clear()
