@@ -85,8 +85,25 @@ def process_pool(jobs: int) -> ProcessPoolExecutor:
     )
 
 
+CPUS_VARIABLE = "ICLPIPE_CPUS"
+"""Environment variable that sets the cores iclpipe counts on, where the affinity says more
+than a container's CPU quota gives."""
+
+
 def available_cores() -> int:
-    """The CPU cores this process may run on (its affinity where the platform has one)."""
+    """The CPU cores this process may use: ICLPIPE_CPUS where set, else its affinity where the
+    platform has one, else the machine's count."""
+    given = os.environ.get(CPUS_VARIABLE, "").strip()
+    if given:
+        try:
+            return max(1, int(given))
+        except ValueError:
+            from iclpipe.errors import IclpipeError
+
+            raise IclpipeError(
+                f"{CPUS_VARIABLE}={given!r} is not a whole number",
+                f"set {CPUS_VARIABLE} to the number of cores to use, or unset it",
+            ) from None
     if hasattr(os, "sched_getaffinity"):
         return max(1, len(os.sched_getaffinity(0)))
     return max(1, os.cpu_count() or 1)

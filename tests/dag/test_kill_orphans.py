@@ -255,7 +255,11 @@ CASES = {"ingest": Ingest, "learn": Learn, "run": Run}
 
 
 @pytest.mark.parametrize("which", list(CASES))
-def test_kill_9_a_few_times_at_the_delicate_point(which: str, tmp_path: Path) -> None:
+def test_kill_9_a_few_times_at_the_delicate_point(
+    which: str, tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    # Worker processes for `ingest --jobs 2` need three cores (the parent writes on one).
+    monkeypatch.setenv("ICLPIPE_CPUS", "3")
     case = CASES[which](tmp_path)
     rng = random.Random(7)
     for i in range(2):
@@ -274,7 +278,10 @@ def test_kill_9_a_few_times_at_the_delicate_point(which: str, tmp_path: Path) ->
 
 @pytest.mark.slow
 @pytest.mark.parametrize("which", list(CASES))
-def test_kill_9_twenty_times_at_random_points(which: str, tmp_path: Path) -> None:
+def test_kill_9_twenty_times_at_random_points(
+    which: str, tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    monkeypatch.setenv("ICLPIPE_CPUS", "3")  # workers for `ingest --jobs 2`, as above
     case = CASES[which](tmp_path)
     t0 = time.monotonic()
     _finish(case, 0)

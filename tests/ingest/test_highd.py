@@ -355,9 +355,14 @@ def test_workers_spill_and_give_the_same_store(
 
     import iclpipe.workers as workers
 
-    monkeypatch.setattr(workers, "available_cores", lambda: 8)
+    monkeypatch.setenv("ICLPIPE_CPUS", "8")
     assert workers.parallel_workers(2) == 2 and workers.parallel_workers(20) == 7
-    monkeypatch.setattr(highd, "parallel_workers", workers.parallel_workers)
+    monkeypatch.setenv("ICLPIPE_CPUS", "2")
+    assert workers.parallel_workers(2) == 1
+    monkeypatch.setenv("ICLPIPE_CPUS", "x")
+    with pytest.raises(IclpipeError, match="ICLPIPE_CPUS"):
+        workers.available_cores()
+    monkeypatch.setenv("ICLPIPE_CPUS", "8")
     spills = lambda: set(Path(tempfile.gettempdir()).glob("iclpipe-ingest-*"))  # noqa: E731
     before = spills()
     ingest_highd(HighDIngestParams(str(highd_dir)), tmp_path / "a")
