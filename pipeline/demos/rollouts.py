@@ -12,9 +12,8 @@ envs (gridworlds) `lp` solves the exact occupancy-measure LP (a deterministic sh
 every demonstration from a start cell is the same walk) and `soft` the exact maximum-entropy
 optimum (`iclpipe.rl.soft_vi`: a stochastic, Boltzmann-rational demonstrator like the thesis's
 entropy-regularised PPO agents, whose spread the chapter 6 rankings need). `auto` is `soft` on
-tabular envs, for the expert and the nominal alike, and `ppo` otherwise: with the LP expert,
-every demonstration the same walk, KS2ST ranks the action before the row on held-out seeds
-(docs/feature-selection.md, profile `lp-gridworld`), against the thesis's Table 6.4. The expert's trajectories are collected as
+tabular envs, for the expert and the nominal alike, and `ppo` otherwise: the LP expert walks one
+path per start cell, so its data differ from a nominal's in the actions more than in the cells. The expert's trajectories are collected as
 the thesis code did (Appendix B.4): while their mean discounted true cost exceeds beta, the
 worst one is replaced with a fresh one.
 

@@ -22,6 +22,7 @@ column) rather than sorted.
 
 from __future__ import annotations
 
+import contextlib
 import tempfile
 from collections.abc import Callable, Generator, Iterable, Iterator
 from dataclasses import asdict, dataclass, field
@@ -408,8 +409,7 @@ class Converted:
 @dataclass
 class Spilled:
     """A recording a `--jobs N` worker converted, its steps in an Arrow IPC file: the parent
-    maps the file rather than unpickling a frame sent through a pipe (which cost more system
-    time than the conversion saved)."""
+    reads the file rather than unpickling a whole frame sent through a pipe."""
 
     recording: int
     path: str
@@ -620,7 +620,12 @@ def ingest_recordings(
     and advances `bar` by one a recording (its text: the rows so far). With more than one
     worker (`jobs`, from `workers.parallel_workers`) each converts whole recordings and spills
     their steps to a temporary folder (`spill`), which is removed at the end."""
-    with tempfile.TemporaryDirectory(prefix="iclpipe-ingest-") as folder:
+    spill_folder = (
+        tempfile.TemporaryDirectory(prefix="iclpipe-ingest-")
+        if jobs > 1
+        else contextlib.nullcontext("")
+    )
+    with spill_folder as folder:
         work: Callable[[RecordingFiles], Converted | Spilled] = (
             convert if jobs == 1 else partial(spill, convert, folder)
         )
